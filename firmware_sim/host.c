@@ -43,8 +43,7 @@ uint64_t host_now_us(void)
     return (uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u;
 }
 
-/* What cfmakeraw() does, in POSIX terms: bytes through untouched. */
-static int make_raw(int fd)
+int host_tty_raw(int fd, int vmin)
 {
     struct termios t;
     if (tcgetattr(fd, &t) != 0)
@@ -54,7 +53,7 @@ static int make_raw(int fd)
     t.c_lflag &= ~(tcflag_t)(ECHO | ECHONL | ICANON | ISIG | IEXTEN);
     t.c_cflag &= ~(tcflag_t)(CSIZE | PARENB);
     t.c_cflag |= CS8 | CLOCAL | CREAD;
-    t.c_cc[VMIN] = 1;
+    t.c_cc[VMIN] = (cc_t)vmin;
     t.c_cc[VTIME] = 0;
     cfsetispeed(&t, B115200);
     cfsetospeed(&t, B115200);
@@ -75,7 +74,7 @@ int host_pty_open(host_port *p)
         goto fail;
     strncpy(p->path, name, sizeof p->path - 1);
     p->slave = open(p->path, O_RDWR | O_NOCTTY);
-    if (p->slave < 0 || make_raw(p->slave) != 0)
+    if (p->slave < 0 || host_tty_raw(p->slave, 1) != 0)
         goto fail;
     flags = fcntl(p->master, F_GETFL);
     if (flags < 0 || fcntl(p->master, F_SETFL, flags | O_NONBLOCK) != 0)
@@ -171,6 +170,30 @@ void host_hal(host_port *p, fw_hal *hal)
     hal->serial_write = hal_write;
     hal->pwm_write = hal_pwm;
     hal->led_show = hal_led;
+}
+
+void host_run(host_port *p, void *dev, void (*step)(void *dev),
+              void (*row)(void *dev, FILE *trace, double t_s),
+              FILE *trace, double trace_ms, double duration_s)
+{
+    const uint64_t t0 = host_now_us(), period = (uint64_t)(trace_ms * 1000.0);
+    uint64_t next_trace = t0;
+    for (;;) {
+        uint64_t now = host_now_us();
+        if (host_stopping() || (duration_s > 0 && (double)(now - t0) >= duration_s * 1e6))
+            break;
+        host_wait(p, 1);
+        step(dev);
+        now = host_now_us();
+        if (trace && now >= next_trace) {
+            row(dev, trace, (double)(now - t0) * 1e-6);
+            next_trace += period;
+            if (next_trace < now)
+                next_trace = now + period;
+        }
+    }
+    if (trace)
+        row(dev, trace, (double)(host_now_us() - t0) * 1e-6);
 }
 
 double host_num(const char *opt, const char *value, double lo, double hi)

@@ -27,6 +27,10 @@ typedef struct {
     void *user;
 } host_port;
 
+/* What cfmakeraw() does, in POSIX terms: 8N1 at 115200, bytes through
+ * untouched; read() returns after vmin bytes (0: at once). 0 or -1. */
+int host_tty_raw(int fd, int vmin);
+
 /* Open a pty in raw mode; 0 or -1 (errno set). */
 int host_pty_open(host_port *p);
 void host_pty_close(host_port *p);
@@ -42,6 +46,13 @@ uint64_t host_now_us(void);
 /* SIGTERM / SIGINT ask the main loop to stop. */
 void host_signals(void);
 int host_stopping(void);
+
+/* The main loop of a simulated board: step(dev) after each wait for bytes,
+ * row(dev, trace, t) every trace_ms (and once at the end) when trace is not
+ * NULL, until a signal or, when duration_s > 0, that many seconds. */
+void host_run(host_port *p, void *dev, void (*step)(void *dev),
+              void (*row)(void *dev, FILE *trace, double t_s),
+              FILE *trace, double trace_ms, double duration_s);
 
 /* "--name value" parsing: a number in [lo, hi], or a message and exit(2). */
 double host_num(const char *opt, const char *value, double lo, double hi);

@@ -57,8 +57,14 @@ static void usage(void)
     exit(2);
 }
 
-static void trace_row(FILE *f, const led_mask *lm, double t)
+static void step(void *dev)
 {
+    led_mask_step(dev);
+}
+
+static void trace_row(void *dev, FILE *f, double t)
+{
+    const led_mask *lm = dev;
     fprintf(f, "%.4f,%s,%lu,%lu,%lu,%lu,%d,%d,%lu,%lu\n", t, state_name[lm->link.state],
             (unsigned long)lm->link.good, (unsigned long)lm->link.bad, (unsigned long)lm->link.lost,
             (unsigned long)lm->link.failsafes, lm->shown_open, lm->shown_width,
@@ -122,25 +128,9 @@ int main(int argc, char **argv)
     fflush(stdout);
     if (trace)
         fprintf(trace, "time_s,state,good,bad,lost,failsafes,open_level,width_level,lit_leds,images\n");
-    uint64_t next_trace = t0, period = (uint64_t)(trace_ms * 1000.0);
-    for (;;) {
-        uint64_t now = host_now_us();
-        if (host_stopping() || (duration > 0 && (double)(now - t0) >= duration * 1e6))
-            break;
-        host_wait(&port, 1);
-        led_mask_step(&lm);
-        now = host_now_us();
-        if (trace && now >= next_trace) {
-            trace_row(trace, &lm, (double)(now - t0) * 1e-6);
-            next_trace += period;
-            if (next_trace < now)
-                next_trace = now + period;
-        }
-    }
-    if (trace) {
-        trace_row(trace, &lm, (double)(host_now_us() - t0) * 1e-6);
+    host_run(&port, &lm, step, trace_row, trace, trace_ms, duration);
+    if (trace)
         fclose(trace);
-    }
     printf("led_mask: good %lu bad %lu lost %lu failsafes %lu images %lu ppm %lu\n",
            (unsigned long)lm.link.good, (unsigned long)lm.link.bad, (unsigned long)lm.link.lost,
            (unsigned long)lm.link.failsafes, (unsigned long)lm.images, ppm.written);

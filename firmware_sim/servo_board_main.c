@@ -30,8 +30,20 @@ static void usage(void)
     exit(2);
 }
 
-static void trace_row(FILE *f, const servo_board *sb, const host_port *p, double t)
+typedef struct {
+    servo_board *sb;
+    const host_port *port; /* the pulses as the outputs saw them */
+} board;
+
+static void step(void *dev)
 {
+    servo_board_step(((board *)dev)->sb);
+}
+
+static void trace_row(void *dev, FILE *f, double t)
+{
+    const servo_board *sb = ((board *)dev)->sb;
+    const host_port *p = ((board *)dev)->port;
     fprintf(f, "%.4f,%s,%s,%lu,%lu,%lu,%lu", t, state_name[sb->link.state], rx_name[sb->rx],
             (unsigned long)sb->link.good, (unsigned long)sb->link.bad, (unsigned long)sb->link.lost,
             (unsigned long)sb->link.failsafes);
@@ -112,25 +124,10 @@ int main(int argc, char **argv)
             fprintf(trace, ",s%u_target_us,s%u_pos_us,s%u_pulse_us", i, i, i);
         fputc('\n', trace);
     }
-    uint64_t next_trace = t0, period = (uint64_t)(trace_ms * 1000.0);
-    for (;;) {
-        uint64_t now = host_now_us();
-        if (host_stopping() || (duration > 0 && (double)(now - t0) >= duration * 1e6))
-            break;
-        host_wait(&port, 1);
-        servo_board_step(&sb);
-        now = host_now_us();
-        if (trace && now >= next_trace) {
-            trace_row(trace, &sb, &port, (double)(now - t0) * 1e-6);
-            next_trace += period;
-            if (next_trace < now)
-                next_trace = now + period;
-        }
-    }
-    if (trace) {
-        trace_row(trace, &sb, &port, (double)(host_now_us() - t0) * 1e-6);
+    board dev = {&sb, &port};
+    host_run(&port, &dev, step, trace_row, trace, trace_ms, duration);
+    if (trace)
         fclose(trace);
-    }
     printf("servo_board: good %lu bad %lu lost %lu failsafes %lu frames %lu\n",
            (unsigned long)sb.link.good, (unsigned long)sb.link.bad, (unsigned long)sb.link.lost,
            (unsigned long)sb.link.failsafes, (unsigned long)sb.frames);

@@ -31,9 +31,9 @@ $(BUILD)/san/fw/%: $(FW_DIR)/%_main.c $(FW_DIR)/host.c $(FW_LOGIC) $(FW_HDR) $(B
 	@mkdir -p $(@D)
 	$(CC) $(CFLAGS_SAN) -I$(FW_DIR) $< $(FW_DIR)/host.c $(FW_LOGIC) $(BUILD)/libavanim_san.a -lm -o $@
 
-$(BUILD)/san/fw/pty_host: tests/firmware/pty_host.c $(BUILD)/libavanim_san.a
+$(BUILD)/san/fw/pty_host: tests/firmware/pty_host.c $(FW_DIR)/host.c $(FW_HDR) $(BUILD)/libavanim_san.a
 	@mkdir -p $(@D)
-	$(CC) $(CFLAGS_SAN) $< $(BUILD)/libavanim_san.a -lm -o $@
+	$(CC) $(CFLAGS_SAN) -I$(FW_DIR) $< $(FW_DIR)/host.c $(BUILD)/libavanim_san.a -lm -o $@
 
 test-firmware: $(addprefix $(BUILD)/san/fw/,$(FW_PROGS) pty_host)  ## firmware through real ptys
 	tests/firmware/e2e_pty.sh $(BUILD)/san/fw $(BUILD)/e2e

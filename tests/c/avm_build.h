@@ -11,6 +11,8 @@
 #include <stdint.h>
 #include <string.h>
 
+#include "crc32_ref.h"
+
 #define TB_CAP (8u << 20)
 
 typedef struct {
@@ -169,23 +171,11 @@ static void tb_dense(tb_blob *b, const char *tag, uint32_t in, uint32_t out, uin
     tb_put_f32s(b, out, 0.1f, 0.0f);
 }
 
-/* Bitwise CRC-32 (deliberately not the parser's table method). */
-static uint32_t tb_crc32(const uint8_t *p, uint32_t n)
-{
-    uint32_t c = 0xffffffffu;
-    for (uint32_t i = 0; i < n; i++) {
-        c ^= p[i];
-        for (int k = 0; k < 8; k++)
-            c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
-    }
-    return c ^ 0xffffffffu;
-}
-
 /* Recompute the CRC after a patch (the file must otherwise stay valid). */
 static void tb_fix_crc(tb_blob *b)
 {
     tb_u32(b, 12, 0);
-    tb_u32(b, 12, tb_crc32(b->buf, b->size));
+    tb_u32(b, 12, ref_crc32(b->buf, b->size));
 }
 
 static void tb_build(tb_blob *b, const tb_spec *s)

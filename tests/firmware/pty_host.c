@@ -17,11 +17,11 @@
 #include <poll.h>
 #include <stdio.h>
 #include <string.h>
-#include <termios.h>
 #include <time.h>
 #include <unistd.h>
 
 #include "avanim.h"
+#include "host.h"
 
 static int pass_, fail_;
 
@@ -46,21 +46,13 @@ static void sleep_ms(long ms)
     }
 }
 
+/* what a serial library does: raw 8N1, reads that return at once */
 static int open_port(const char *path)
 {
-    struct termios t;
     fd = open(path, O_RDWR | O_NOCTTY);
-    if (fd < 0 || tcgetattr(fd, &t) != 0)
+    if (fd < 0)
         return -1;
-    /* what a serial library does: raw 8N1 */
-    t.c_iflag &= ~(tcflag_t)(IGNBRK | BRKINT | PARMRK | ISTRIP | INLCR | IGNCR | ICRNL | IXON | IXOFF);
-    t.c_oflag &= ~(tcflag_t)OPOST;
-    t.c_lflag &= ~(tcflag_t)(ECHO | ECHONL | ICANON | ISIG | IEXTEN);
-    t.c_cflag &= ~(tcflag_t)(CSIZE | PARENB);
-    t.c_cflag |= CS8 | CLOCAL | CREAD;
-    t.c_cc[VMIN] = 0;
-    t.c_cc[VTIME] = 0;
-    return tcsetattr(fd, TCSANOW, &t);
+    return host_tty_raw(fd, 0);
 }
 
 static void put(const uint8_t *p, size_t n)

@@ -11,6 +11,7 @@
 #include <string.h>
 
 #include "avanim.h"
+#include "../c/crc32_ref.h"
 
 #define CAP (1u << 20)
 #define ANIM_CAP (4u << 20)
@@ -31,17 +32,6 @@ static union {
     long double a; /* 16-byte alignment on x86-64 */
     unsigned char b[1024];
 } model_mem;
-
-static uint32_t crc32_bitwise(const unsigned char *p, size_t n)
-{
-    uint32_t c = 0xffffffffu;
-    for (size_t i = 0; i < n; i++) {
-        c ^= p[i];
-        for (int k = 0; k < 8; k++)
-            c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
-    }
-    return c ^ 0xffffffffu;
-}
 
 static void exercise(size_t size)
 {
@@ -78,7 +68,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         memcpy(&total, blob.b + 8, 4);
         if (total <= size && total >= 16) {
             memset(blob.b + 12, 0, 4);
-            uint32_t c = crc32_bitwise(blob.b, total);
+            uint32_t c = ref_crc32(blob.b, total);
             memcpy(blob.b + 12, &c, 4);
             exercise(size);
         }

@@ -107,6 +107,7 @@ from avanim_train.face_track import (
     TrackedSentence,
     find_videos,
     load_tracks,
+    read_bgr_frames,
     subset34,
 )
 
@@ -948,21 +949,6 @@ class BuildConfig:
     control_percentiles: tuple[float, float] = (2.0, 98.0)
     drop_sentences: tuple[str, ...] = ("pbio7a",)
     """Sentences left out entirely (decoder damage makes all frames unusable)."""
-
-
-def read_bgr_frames(path: str | Path) -> Iterator[npt.NDArray[np.uint8]]:
-    """Yield the frames of a video as BGR uint8 images."""
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise OSError(f"cannot open video {path}")
-    try:
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                break
-            yield np.asarray(frame, dtype=np.uint8)
-    finally:
-        cap.release()
 
 
 def _progress(items: Sequence[Any], desc: str, enabled: bool = True) -> Iterable[Any]:

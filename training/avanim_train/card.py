@@ -72,6 +72,35 @@ def sweep_plot(prefix: str, sets: list[str], alphas: list[float], key_res: str, 
     return True
 
 
+def sweep_rows(prefix: str, sets: list[str], alphas: list[float], key_res: str) -> list[str]:
+    """The numbers behind a sweep plot, one table row per (set, alpha)."""
+    rows = []
+    for s in sets:
+        for a in sorted(alphas, reverse=True):
+            r = _load(EXP / f"{prefix}-{s}-{a:g}.json")
+            rows.append(_row(f"{s}, α = {a:g}", r and r[key_res]))
+    return rows
+
+
+def best_by_validation(prefix: str, sets: list[str], alphas: list[float], key_val: str
+                       ) -> tuple[str, dict] | None:
+    """The CO configuration with the smallest total mouth error on the
+    validation set, |ε bilabial| + |ε non-bilabial|; the test set plays no part."""
+    best = None
+    for s in sets:
+        if not s.startswith("CO"):
+            continue
+        for a in alphas:
+            r = _load(EXP / f"{prefix}-{s}-{a:g}.json")
+            if not r:
+                continue
+            v = r[key_val]
+            cost = abs(v["eps_bilabial"]) + abs(v["eps_non_bilabial"])
+            if best is None or cost < best[0]:
+                best = (cost, f"{s}, α = {a:g}", r)
+    return best and (best[1], best[2])
+
+
 def training_curve(res: dict, out: Path) -> None:
     h = res["history"]
     fig, ax = plt.subplots(figsize=(5, 3))
@@ -239,24 +268,42 @@ def main() -> int:
                   "coefficient sets {a(2)}, {a(2), a(5), a(9)} (our AAM's analogue of the paper's "
                   "A_135: a(2) is the mode that opens the mouth) and all coefficients. Small "
                   "models (32+32 cells, 6 epochs) trained on GRID s1 with synthetic targets and "
-                  "scored against the real tracks of its test sentences; alphas 0.4 and 0.1 "
-                  "(and 1 = MSE).", "",
-                  "![alpha sweep s1](figures/alpha_sweep_s1.png)", ""]
+                  "scored against the real tracks of its test sentences; alphas "
+                  + ", ".join(f"{a:g}" for a in sorted(ALPHAS, reverse=True))
+                  + " (and 1 = MSE, the Table I Synth row).", "",
+                  "![alpha sweep s1](figures/alpha_sweep_s1.png)", "",
+                  _table([_row("MSE (α = 1)", t_synth and t_synth["test_real"]),
+                          *sweep_rows("s1", list(SETS), list(ALPHAS), "test_real")]), ""]
     ms_base = _load(EXP / "ms-mse.json")
     if sweep_plot("ms", list(MS_SETS), list(MS_ALPHAS), "test", ms_base and ms_base["test"],
                   FIG / "alpha_sweep_ms.png", "Fig. 8 analogue: multi-speaker test, α = 1 is MSE"):
         lines += ["## Fig. 8: held-out speakers and voices", "",
-                  "Scored against the Phoneme-to-AAM targets of the test speakers (no video "
-                  "exists for them), as in the paper.", "",
-                  "![alpha sweep ms](figures/alpha_sweep_ms.png)", ""]
+                  "The same five sets as Fig. 8 (C_2, CO_2, C_259, CO_259, CO_ALL), small "
+                  "models (32+32 cells, dense 128, 6 epochs of 40,000 windows) trained on the "
+                  "whole multi-speaker corpus and scored against the Phoneme-to-AAM targets of "
+                  "the test speakers and voices (no video exists for them), as in the paper.", "",
+                  "![alpha sweep ms](figures/alpha_sweep_ms.png)", "",
+                  _table([_row("MSE (α = 1)", ms_base and ms_base["test"]),
+                          *sweep_rows("ms", list(MS_SETS), list(MS_ALPHAS), "test")]), ""]
 
     arch = _load(EXP / "arch-dnn.json")
     dmse = _load(RES / "default-mse.json")
+    best = best_by_validation("ms", list(MS_SETS), list(MS_ALPHAS), "val")
     lines += ["## Table III: architectures (multi-speaker test)", "",
+              "Default size (64+64 cells, dense 256, the full training budget) and small "
+              "(32+32, dense 128, the sweep budget). The small BLSTM's best CO row is the "
+              "configuration with the least |ε bilabial| + |ε non-bilabial| on the "
+              "validation speakers" + (f" ({best[0]})" if best else "") + ". The other "
+              "architecture is a feed-forward DNN (two tanh layers of 512) on the same "
+              "flattened window of MFCCs, predicting the same K_VB frames, in the manner of "
+              "the audio-to-visual DNN of Taylor et al. (Interspeech 2016).", "",
               _table([_row(f"BLSTM ({default['loss']}), default size" if default else "BLSTM default",
                            default and default["test_synth"]["all"], f" {default['sizes']['params']:,} |" if default else " |"),
                       _row("BLSTM (MSE), default size", dmse and dmse["test_synth"]["all"],
                            f" {dmse['sizes']['params']:,} |" if dmse else " |"),
+                      _row(f"BLSTM ({best[0]}, best by validation), small" if best else
+                           "BLSTM (CO, best by validation), small", best and best[1]["test"],
+                           f" {best[1]['params']:,} |" if best else " |"),
                       _row("BLSTM (MSE), small", ms_base and ms_base["test"],
                            f" {ms_base['params']:,} |" if ms_base else " |"),
                       _row("feed-forward DNN on the window (MSE)", arch and arch["test"],

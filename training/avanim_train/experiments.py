@@ -38,9 +38,9 @@ OUT = P.WORK / "results" / "exp"
 # a(2); the three modes that move the inner-lip opening most are a(2), a(5),
 # a(9) (training/data/aam_report.json) -- the analogue of the paper's A_135.
 SETS = {"C_2": "c:2", "C_259": "c:2,5,9", "CO_2": "co:2", "CO_259": "co:2,5,9", "CO_ALL": "co:all"}
-ALPHAS = (0.4, 0.1)
-MS_SETS = ("C_259", "CO_259", "CO_ALL")
-MS_ALPHAS = (0.4, 0.1)
+ALPHAS = (0.7, 0.4, 0.1)
+MS_SETS = ("C_2", "CO_2", "C_259", "CO_259", "CO_ALL")  # Fig. 8's five
+MS_ALPHAS = (0.7, 0.4, 0.1)
 
 
 def small_budget() -> TrainConfig:
@@ -148,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     budget = small_budget()
 
     def want(name: str) -> bool:
+        """An experiment runs when no --only is given or a prefix matches its name."""
         return args.only is None or any(name.startswith(p) for p in args.only)
 
     def s1_model(name: str, loss: str, target: str = "synth", tc: TrainConfig = budget) -> dict:
@@ -176,24 +177,25 @@ def main(argv: list[str] | None = None) -> int:
                     "test_by_group": P.score(face, te, test, group=P.group_of)}
         return _run(name, fn)
 
-    if want("table1"):
+    if want("table1-real"):
         s1_model("table1-real", "mse", target="real")
+    if want("table1-synth"):
         s1_model("table1-synth", "mse")
     if want("ms-mse"):
         ms_model("ms-mse", "mse")
-    if want("look-"):
-        for right in (16, 10, 5):
+    for right in (16, 10, 5):
+        if want(f"look-{right}"):
             c = replace(conf, window=conf.left + 1 + right, right=right)
             ms_model(f"look-{right}", P.DEFAULT_LOSS, conf_=c)
     if want("arch-dnn"):
         ms_model("arch-dnn", "mse", net=WindowDNN)
-    if want("ms-"):
-        for set_name in MS_SETS:
-            for a in MS_ALPHAS:
+    for set_name in MS_SETS:
+        for a in MS_ALPHAS:
+            if want(f"ms-{set_name}-{a:g}"):
                 ms_model(f"ms-{set_name}-{a:g}", spec(set_name, a))
-    if want("s1-"):
-        for set_name in SETS:
-            for a in ALPHAS:
+    for set_name in SETS:
+        for a in ALPHAS:
+            if want(f"s1-{set_name}-{a:g}"):
                 s1_model(f"s1-{set_name}-{a:g}", spec(set_name, a))
     return 0
 

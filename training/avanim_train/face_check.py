@@ -54,6 +54,7 @@ from avanim_train.face_track import (
     find_videos,
     inner_lip_opening,
     load_tracks,
+    read_bgr_frames,
     subset34,
 )
 
@@ -111,23 +112,6 @@ def read_align(path: str | os.PathLike[str]) -> list[Word]:
             continue
         words.append(Word(int(start) / ALIGN_UNITS_PER_SECOND, int(end) / ALIGN_UNITS_PER_SECOND, word))
     return words
-
-
-def read_bgr_frames(path: str | os.PathLike[str]) -> list[npt.NDArray[np.uint8]]:
-    """All frames of a video as BGR images."""
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise OSError(f"cannot open video {path}")
-    frames: list[npt.NDArray[np.uint8]] = []
-    try:
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                break
-            frames.append(np.asarray(frame, dtype=np.uint8))
-    finally:
-        cap.release()
-    return frames
 
 
 # -- frame selection ---------------------------------------------------------------
@@ -258,7 +242,7 @@ def contact_sheet(
         track = tracks[sid]
         lm34 = subset34(track.landmarks)
         opening = inner_lip_opening(lm34)
-        bgr = read_bgr_frames(videos[sid])
+        bgr = list(read_bgr_frames(videos[sid]))
         height, width = bgr[0].shape[:2]
         crop = _crop_box(lm34.mean(axis=0), width, height)
         tiles = [

@@ -141,6 +141,8 @@ __all__ = [
     "load_meta",
     "load_tracks",
     "main",
+    "read_bgr_frames",
+    "read_frames",
     "read_gray_frames",
     "save_tracks",
     "shape_vectors",
@@ -493,8 +495,8 @@ def default_predictor_path() -> Path:
     return Path(face_recognition_models.pose_predictor_model_location())
 
 
-def read_gray_frames(path: str | os.PathLike[str]) -> Iterator[npt.NDArray[np.uint8]]:
-    """Yield the frames of a video as 8-bit grayscale images."""
+def read_frames(path: str | os.PathLike[str], gray: bool = False) -> Iterator[npt.NDArray[np.uint8]]:
+    """Yield the frames of a video as BGR (or, with ``gray``, 8-bit grayscale) images."""
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise OSError(f"cannot open video {path}")
@@ -503,10 +505,21 @@ def read_gray_frames(path: str | os.PathLike[str]) -> Iterator[npt.NDArray[np.ui
             ok, frame = cap.read()
             if not ok:
                 break
-            gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
-            yield np.asarray(gray, dtype=np.uint8)
+            if gray and frame.ndim == 3:
+                frame = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+            yield np.asarray(frame, dtype=np.uint8)
     finally:
         cap.release()
+
+
+def read_gray_frames(path: str | os.PathLike[str]) -> Iterator[npt.NDArray[np.uint8]]:
+    """Yield the frames of a video as 8-bit grayscale images."""
+    return read_frames(path, gray=True)
+
+
+def read_bgr_frames(path: str | os.PathLike[str]) -> Iterator[npt.NDArray[np.uint8]]:
+    """Yield the frames of a video as BGR uint8 images."""
+    return read_frames(path)
 
 
 def find_videos(data_dir: str | os.PathLike[str]) -> dict[str, Path]:
