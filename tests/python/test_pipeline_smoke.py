@@ -4,7 +4,6 @@ the C core and reproduces the PyTorch network (float to 1e-4 of the output
 scale, int8 within the documented 2 % tolerance)."""
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from avanim_train import pipeline

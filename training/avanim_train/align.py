@@ -807,13 +807,11 @@ def load_utterances(corpus: str, data: Path) -> tuple[list[Utterance], dict[str,
     raise ValueError(f"unknown corpus {corpus!r}")
 
 
-def _iter_progress(items: Sequence[Utterance], desc: str) -> Iterator[Utterance]:
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover
-        yield from items
-        return
-    yield from tqdm(items, desc=desc, unit="utt", mininterval=2.0, file=sys.stderr)
+def progress(items: Sequence[Any], desc: str, mininterval: float = 2.0) -> Iterator[Any]:
+    """A tqdm bar over ``items`` on stderr (the training scripts' one progress style)."""
+    from tqdm import tqdm
+
+    yield from tqdm(items, desc=desc, unit="utt", mininterval=mininterval, file=sys.stderr)
 
 
 def align_corpus(
@@ -849,7 +847,7 @@ def align_corpus(
     boundary_errors: list[float] = []
     n_trimmed = 0
     t0 = time.time()
-    for utt in _iter_progress(utts, CORPUS_NAMES[corpus]):
+    for utt in progress(utts, CORPUS_NAMES[corpus]):
         try:
             pcm = read_audio_16k(utt.audio_path)
             res = aligner.align(pcm, utt.words)

@@ -121,7 +121,7 @@ def to_avm(net: AudioToAam, conf: Conf, norm_mean: np.ndarray, norm_inv_std: np.
     vectors; the de-normalisation ``a = z * std + mean`` is folded into the
     output layer so the file predicts AAM parameters directly."""
     cfg = net.cfg
-    k, d = cfg.k_vb, cfg.n_aam
+    k = cfg.k_vb
     W = net.out.weight.detach().numpy().astype(np.float64)  # (k*d, D)
     b = net.out.bias.detach().numpy().astype(np.float64)
     std = np.tile(np.asarray(target_std, np.float64), k)

@@ -122,7 +122,6 @@ def trajectory_figure(out: Path, n_utts: int = 3) -> list[str]:
     import numpy as np
 
     from . import corpus
-    from .experiments import load_model
 
     tool = P.ROOT / "build" / "avanim_run"
     mse_path = P.WORK / "models" / "default-mse.trained.pt"

@@ -98,7 +98,7 @@ import time
 from collections import Counter, defaultdict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 import soundfile as sf
@@ -698,15 +698,6 @@ def log(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def _progress(items: Sequence[Any], desc: str) -> Iterator[Any]:
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover
-        yield from items
-        return
-    yield from tqdm(items, desc=desc, unit="utt", mininterval=5.0, file=sys.stderr)
-
-
 class AlignStore:
     """A per-source alignment file (plus ``.failed.tsv``), loaded at start and checkpointed atomically."""
 
@@ -801,7 +792,7 @@ def build_tts(jobs: Sequence[TtsJob], root: Path, aligner: PrimedAligner | None,
                 if n_stale:
                     log(f"{source}: pruned {n_stale} stale cache entries")
             n_made = 0
-            for job in _progress(todo, source):
+            for job in A.progress(todo, source, mininterval=5.0):
                 path = _audio_path(root, job)
                 cached = path.exists() and job.id in store.phones
                 if not cached and job.id in store.failed and path.exists():
@@ -881,7 +872,7 @@ def build_fsdd(root: Path, aligner: PrimedAligner, splits: Mapping[str, Any], li
     t0 = time.time()
     entries = []
     n_made = 0
-    for utt, path, spk, word in _progress(utts, "fsdd"):
+    for utt, path, spk, word in A.progress(utts, "fsdd", mininterval=5.0):
         if utt not in store.phones and utt not in store.failed:
             try:
                 pcm = A.read_audio_16k(path)

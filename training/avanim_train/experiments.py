@@ -24,7 +24,6 @@ import logging
 import time
 from dataclasses import replace
 
-import numpy as np
 import torch
 from torch import nn
 
