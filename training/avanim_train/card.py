@@ -26,6 +26,28 @@ LABELS = {"mse": "MSE", "gv": "GV", "eps_bilabial": "ε bilabial (px)",
           "eps_non_bilabial": "ε non-bilabial (px)"}
 
 
+# What the sweeps show, read off the tables above them (written after the
+# runs; rerunning with other seeds or budgets may need new words).
+S1_READING = [
+    "Reading: lowering α raises GV for every set and MSE for all but C_2 (flat), most for "
+    "CO_ALL, as in the paper's Fig. 4-5. The closure-only sets do what eq. 8 intends: bilabial ε moves towards 0 (C_259 "
+    "at α = 0.1 leaves a third of the MSE model's error) while the non-bilabial mouth closes a "
+    "little more too, as the paper's Fig. 7 shows for C. The CO sets close bilabials as much as "
+    "C_2 (CO_2) or less (CO_259, CO_ALL) and, on these small single-speaker models, open the non-bilabial mouth past the target "
+    "(ε non-bilabial below -0.7 px at α = 0.1), where the paper's CO sets changed non-bilabial "
+    "ε little."]
+MS_READING = [
+    "Reading: on held-out speakers the small models show the same two effects, smaller. The C "
+    "sets bring bilabial ε 0.03-0.05 px towards 0 and close the non-bilabial mouth a little more; "
+    "the CO sets leave bilabial ε where MSE has it and take non-bilabial ε from +0.16 towards 0 "
+    "(opening where the MSE model under-opens). MSE and GV rise as α falls, most for CO_ALL "
+    "(+4.9 % MSE, +47 % GV at α = 0.1), as in the paper's Fig. 8. Where the paper saw CO_ALL "
+    "close the mouth more on both kinds of frame, ours opens the non-bilabial frames. The "
+    "bilabial gain of CO appears at the default's size and budget (ε bilabial -0.474 -> -0.415 "
+    "px, Table III), so the shipped default keeps the configuration fixed in advance (the "
+    "paper's best, CO over the mouth modes at α = 0.1); these sweeps did not choose it."]
+
+
 def _load(path: Path) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
@@ -61,7 +83,8 @@ def sweep_plot(prefix: str, sets: list[str], alphas: list[float], key_res: str, 
                 ax.plot([xs[i] for i in order], [ys[i] for i in order], "o-", label=s)
         ax.set_xlabel("α")
         ax.set_title(LABELS[k])
-        if k.startswith("eps"):
+        lo, hi = ax.get_ylim()
+        if k.startswith("eps") and lo <= 0 <= hi:  # the zero line only where it does not flatten the curves
             ax.axhline(0, color="k", lw=0.5)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
@@ -80,6 +103,24 @@ def sweep_rows(prefix: str, sets: list[str], alphas: list[float], key_res: str) 
             r = _load(EXP / f"{prefix}-{s}-{a:g}.json")
             rows.append(_row(f"{s}, α = {a:g}", r and r[key_res]))
     return rows
+
+
+def sweep_summary(prefix: str, sets: list[str], alpha: float, key_res: str, base: dict | None
+                  ) -> list[str]:
+    """One line per set: how alpha moves each metric away from MSE (alpha = 1)."""
+    if not base:
+        return []
+    out = []
+    for s in sets:
+        r = _load(EXP / f"{prefix}-{s}-{alpha:g}.json")
+        if not r:
+            continue
+        m = r[key_res]
+        out.append(f"- {s}: ε bilabial {base['eps_bilabial']:+.3f} -> {m['eps_bilabial']:+.3f}, "
+                   f"ε non-bilabial {base['eps_non_bilabial']:+.3f} -> {m['eps_non_bilabial']:+.3f}, "
+                   f"MSE {100 * (m['mse'] / base['mse'] - 1):+.1f} %, "
+                   f"GV {100 * (m['gv'] / base['gv'] - 1):+.1f} %")
+    return out
 
 
 def best_by_validation(prefix: str, sets: list[str], alphas: list[float], key_val: str
@@ -272,7 +313,10 @@ def main() -> int:
                   + " (and 1 = MSE, the Table I Synth row).", "",
                   "![alpha sweep s1](figures/alpha_sweep_s1.png)", "",
                   _table([_row("MSE (α = 1)", t_synth and t_synth["test_real"]),
-                          *sweep_rows("s1", list(SETS), list(ALPHAS), "test_real")]), ""]
+                          *sweep_rows("s1", list(SETS), list(ALPHAS), "test_real")]), "",
+                  f"At α = {min(ALPHAS):g}, against α = 1:", "",
+                  *sweep_summary("s1", list(SETS), min(ALPHAS), "test_real",
+                                 t_synth and t_synth["test_real"]), "", *S1_READING, ""]
     ms_base = _load(EXP / "ms-mse.json")
     if sweep_plot("ms", list(MS_SETS), list(MS_ALPHAS), "test", ms_base and ms_base["test"],
                   FIG / "alpha_sweep_ms.png", "Fig. 8 analogue: multi-speaker test, α = 1 is MSE"):
@@ -283,7 +327,10 @@ def main() -> int:
                   "the test speakers and voices (no video exists for them), as in the paper.", "",
                   "![alpha sweep ms](figures/alpha_sweep_ms.png)", "",
                   _table([_row("MSE (α = 1)", ms_base and ms_base["test"]),
-                          *sweep_rows("ms", list(MS_SETS), list(MS_ALPHAS), "test")]), ""]
+                          *sweep_rows("ms", list(MS_SETS), list(MS_ALPHAS), "test")]), "",
+                  f"At α = {min(MS_ALPHAS):g}, against α = 1:", "",
+                  *sweep_summary("ms", list(MS_SETS), min(MS_ALPHAS), "test",
+                                 ms_base and ms_base["test"]), "", *MS_READING, ""]
 
     arch = _load(EXP / "arch-dnn.json")
     dmse = _load(RES / "default-mse.json")
