@@ -48,6 +48,9 @@ MS_READING = [
     "paper's best, CO over the mouth modes at α = 0.1); these sweeps did not choose it."]
 
 
+LARGE_READING = ""
+
+
 def _load(path: Path) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
@@ -354,6 +357,25 @@ def main() -> int:
                            f" {ms_base['params']:,} |" if ms_base else " |"),
                       _row("feed-forward DNN on the window (MSE)", arch and arch["test"],
                            f" {arch['params']:,} |" if arch else " |")], " params |"), ""]
+
+    large = _load(RES / "large.json")
+    linfo = c_info(P.MODELS / "large.avm")
+    if default and large and linfo and info:
+        d, g = default["test_synth"]["all"], large["test_synth"]["all"]
+        lines += ["## A larger variant (`models/large.avm`)", "",
+                  "The same loss, data and training budget with 128+128 cells per direction and "
+                  "a dense layer of 512 (the paper's network has 256+256 and 2000; at 16 times the "
+                  "default's cost it would not train in this project's CPU budget nor fit a small "
+                  "device).", "",
+                  _table([_row("default (64+64, dense 256)", d,
+                               f" {default['sizes']['params']:,} | {default['sizes']['avm_bytes']:,} | "
+                               f"{int(info['macs_per_frame_exact']):,} |"),
+                          _row("large (128+128, dense 512)", g,
+                               f" {large['sizes']['params']:,} | {large['sizes']['avm_bytes']:,} | "
+                               f"{int(linfo['macs_per_frame_exact']):,} |")],
+                         " params | .avm bytes (int8) | MACs per frame (exact) |"), "",
+                  f"Animator state {int(linfo['state_bytes']):,} bytes against the default's "
+                  f"{int(info['state_bytes']):,}. " + LARGE_READING, ""]
 
     if default:
         rows = []

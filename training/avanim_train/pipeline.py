@@ -16,7 +16,7 @@ import argparse
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -469,7 +469,9 @@ def group_of(u: Utt) -> str:
 
 
 def run_default(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
-                loss: str = DEFAULT_LOSS, name: str = "default") -> dict:
+                loss: str = DEFAULT_LOSS, name: str = "default", ship: bool | None = None) -> dict:
+    """Train stage C on the whole corpus with ``cfg.train``; ``ship`` (default:
+    only for "default") writes models/<name>.avm, -f32.avm and .onnx."""
     sets = corpus_sets(cfg, face, stage_a)
     conf = model_conf(cfg, face.n_aam)
     model = fit(cfg, conf, sets["train"], sets["val"], loss)
@@ -483,10 +485,11 @@ def run_default(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
         "dense": cfg.train.dense, "mouth_coeffs_0based": face.mouth_coeffs,
         "created": time.strftime("%Y-%m-%d"),
     }
-    if name == "default":
+    if ship if ship is not None else name == "default":
         sizes = export(model, face, name, meta)
-        export_face(name)
-    else:  # a baseline of the default's size: kept for the card, not shipped
+        if name == "default":
+            export_face(name)
+    else:  # a baseline: kept for the card, not shipped
         sizes = {"params": int(model.net.n_params())}
     (WORK / "models").mkdir(parents=True, exist_ok=True)
     torch.save(model, WORK / "models" / f"{name}.trained.pt")
@@ -597,16 +600,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--force", action="store_true")
     ap.add_argument("--loss", default=DEFAULT_LOSS, help="stage C loss of the default step")
     ap.add_argument("--name", default="default", help="name of the default step's model")
+    ap.add_argument("--size", default=None, metavar="H1,H2,DENSE",
+                    help="cells per direction of the two BLSTM pairs and the dense width "
+                         "(default: TrainConfig's 64,64,256)")
+    ap.add_argument("--ship", action="store_true", help="export models/<name>.* even if not 'default'")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     torch.set_num_threads(1)
     cfg = PipelineConfig()
+    if args.size:
+        try:
+            h1, h2, dense = (int(v) for v in args.size.split(","))
+        except ValueError:
+            ap.error(f"--size {args.size}: expected three integers H1,H2,DENSE")
+        cfg = replace(cfg, train=replace(cfg.train, hidden1=h1, hidden2=h2, dense=dense))
     t0 = time.time()
     face = load_face()
     if args.step in ("stage-a", "default", "all"):
         stage_a = run_stage_a(cfg, face, force=args.force)
     if args.step in ("default", "all"):
-        run_default(cfg, face, stage_a, loss=args.loss, name=args.name)
+        run_default(cfg, face, stage_a, loss=args.loss, name=args.name, ship=args.ship or None)
     log.info("done in %.0f s", time.time() - t0)
     return 0
 
