@@ -120,9 +120,14 @@ def test_evaluate_end_to_end():
         "eps_non_bilabial": 4.0,
         "n_bilabial": 2,
         "n_non_bilabial": 1,
+        "eps_silence": 0.0,
+        "n_silence": 1,
     }
     r = evaluate(A_REF, A_EST, LM_REF, LM_EST, PH, include_silence=True)
     assert (r["eps_non_bilabial"], r["n_non_bilabial"]) == (2.0, 2)
+    # a mouth left open by 2.5 in the pause: eps over SIL = 5 - 7.5 = -2.5
+    r = evaluate(A_REF, A_EST, LM_REF, _vertical([2, 3, 7.5, 6]), PH)
+    assert (r["eps_silence"], r["n_silence"], r["eps_non_bilabial"]) == (-2.5, 1, 4.0)
     with pytest.raises(ValueError):
         evaluate(A_REF, A_EST, LM_REF, LM_EST, PH[:3])
 

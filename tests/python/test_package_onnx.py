@@ -96,22 +96,25 @@ SHIPPED = sorted(p.stem for p in REPO_MODELS.glob("*.avm") if not p.stem.endswit
 def test_shipped_model_reproduces_its_float_export(avanim_pkg: ModuleType, name: str, speech: np.ndarray,
                                                    measurements: dict) -> None:
     """Every trained model in models/ (issue 3's export): the C core runs its
-    float .avm as ORT runs its .onnx (1e-4), and its int8 .avm within the int8
-    tolerance of the float network."""
+    int8 .avm within the int8 tolerance of the float network as ORT runs its
+    .onnx, and its float .avm (where shipped) to 1e-4 of it."""
     f32, i8, onnx = (REPO_MODELS / f"{name}-f32.avm", REPO_MODELS / f"{name}.avm",
                      REPO_MODELS / f"{name}.onnx")
-    if not (f32.is_file() and onnx.is_file()):
-        pytest.skip(f"models/{name}: no -f32.avm / .onnx beside it")
-    with avanim_pkg.Animator(f32, backend="onnx", onnx_model=onnx) as o, \
-            avanim_pkg.Animator(f32, schedule="exact") as cf, \
+    if not onnx.is_file():
+        pytest.skip(f"models/{name}: no .onnx beside it")
+    with avanim_pkg.Animator(i8, backend="onnx", onnx_model=onnx) as o, \
             avanim_pkg.Animator(i8, schedule="exact") as ci:
-        fo, ff, fi = o.animate(speech), cf.animate(speech), ci.animate(speech)
-    assert len(fo) == len(ff) == len(fi) > 0
-    for k in ("aam", "controls"):
-        ref = getattr(fo, k)
-        err = float(np.abs(getattr(ff, k) - ref).max() / max(1.0, float(np.std(ref))))
-        assert err < 1e-4, (name, k, err)
+        fo, fi = o.animate(speech), ci.animate(speech)
+    assert len(fo) == len(fi) > 0
     rmse = {k: _rmse_over_std(getattr(fi, k), getattr(fo, k)) for k in ("aam", "landmarks", "controls")}
     measurements[f"models/{name}: C int8 vs ORT float ({len(speech) / 16000:.1f} s): RMSE/std"] = " ".join(
         f"{k} {v:.2e}" for k, v in rmse.items())
     assert rmse["aam"] <= INT8_TOL and rmse["controls"] <= INT8_TOL, rmse
+    assert rmse["aam"] > 1e-5  # the shipped file really is quantised
+    if f32.is_file():
+        with avanim_pkg.Animator(f32, schedule="exact") as cf:
+            ff = cf.animate(speech)
+        for k in ("aam", "controls"):
+            ref = getattr(fo, k)
+            err = float(np.abs(getattr(ff, k) - ref).max() / max(1.0, float(np.std(ref))))
+            assert err < 1e-4, (name, k, err)

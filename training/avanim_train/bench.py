@@ -1,6 +1,7 @@
 """`make bench`: what the C core costs, beside onnxruntime on the same network.
 
-For hidden sizes 64, 128 and 256 (256 cells with a 2000-unit dense layer is
+For each trained model in models/ that has its .onnx beside it (the shipped
+default, the larger variant), and for hidden sizes 64, 128 and 256 (256 cells with a 2000-unit dense layer is
 the paper's size) this writes random int8 models with the shipped layout,
 runs the C core over speech with both schedules (``build/avanim_run
 --bench``, CPU time, one thread) and prints one line per model and schedule:
@@ -114,6 +115,29 @@ def time_ort(onnx_path: Path, window: int, n_ceps: int, seconds: float) -> float
             return 1e6 * dt / n
 
 
+def shipped_models() -> list[Path]:
+    """The trained models in models/ that have their float ONNX export beside them."""
+    return sorted(p for p in (ROOT / "models").glob("*.avm")
+                  if not p.stem.endswith("-f32") and p.with_suffix(".onnx").is_file())
+
+
+def bench_one(name: str, avm: Path, onnx_path: Path, pcm: Path, seconds: float) -> None:
+    """One model: the C core's two schedules and onnxruntime on its float export."""
+    info = model_info(avm)
+    ours = {}
+    for schedule in ("exact", "streaming"):
+        r = run_c(avm, pcm, schedule, seconds)
+        ours[schedule] = r["us_per_frame"]
+        print(f"bench model={name} schedule={schedule} us_per_frame={r['us_per_frame']:.1f} "
+              f"rtf={r['rtf']:.2f} state_bytes={int(r['state_bytes'])} "
+              f"model_bytes={avm.stat().st_size} "
+              f"macs_per_frame={info['macs_per_frame_' + schedule]}", flush=True)
+    ort_us = time_ort(onnx_path, int(info["window"]), int(info["n_ceps"]), seconds)
+    print(f"bench peer=onnxruntime model={name} us_per_frame={ort_us:.1f} "
+          f"ratio={ort_us / ours['exact']:.2f} "
+          f"ratio_streaming={ort_us / ours['streaming']:.2f}", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=1.5, help="CPU seconds per measurement")
@@ -127,28 +151,17 @@ def main(argv: list[str] | None = None) -> int:
         tmp = Path(tmp)
         pcm = tmp / "speech.f32"
         speech().astype("<f4").tofile(pcm)
+        for avm in shipped_models():
+            bench_one(avm.stem, avm, avm.with_suffix(".onnx"), pcm, args.seconds)
         for name in args.sizes:
             h1, h2, dense = SIZES[name]
             float_model = random_model(h1, h2, dense, n_aam=N_AAM, seed=1)
             int8_model = random_model(h1, h2, dense, n_aam=N_AAM, seed=1, int8=True)
             avm = tmp / f"{name}.avm"
             avm.write_bytes(write_avm(int8_model))
-            info = model_info(avm)
-            ours = {}
-            for schedule in ("exact", "streaming"):
-                r = run_c(avm, pcm, schedule, args.seconds)
-                ours[schedule] = r["us_per_frame"]
-                print(f"bench model={name} schedule={schedule} us_per_frame={r['us_per_frame']:.1f} "
-                      f"rtf={r['rtf']:.2f} state_bytes={int(r['state_bytes'])} "
-                      f"model_bytes={avm.stat().st_size} "
-                      f"macs_per_frame={info['macs_per_frame_' + schedule]}", flush=True)
             onnx_path = tmp / f"{name}.onnx"
             export_onnx(float_model, onnx_path)
-            ort_us = time_ort(onnx_path, float_model.conf.window, float_model.conf.n_ceps,
-                              args.seconds)
-            print(f"bench peer=onnxruntime model={name} us_per_frame={ort_us:.1f} "
-                  f"ratio={ort_us / ours['exact']:.2f} "
-                  f"ratio_streaming={ort_us / ours['streaming']:.2f}", flush=True)
+            bench_one(name, avm, onnx_path, pcm, args.seconds)
 
             exact = run_frames(avm, pcm, "exact", N_AAM)
             stream = run_frames(avm, pcm, "streaming", N_AAM)

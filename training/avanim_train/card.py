@@ -48,9 +48,6 @@ MS_READING = [
     "paper's best, CO over the mouth modes at α = 0.1); these sweeps did not choose it."]
 
 
-LARGE_READING = ""
-
-
 def _load(path: Path) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
@@ -364,9 +361,10 @@ def main() -> int:
         d, g = default["test_synth"]["all"], large["test_synth"]["all"]
         lines += ["## A larger variant (`models/large.avm`)", "",
                   "The same loss, data and training budget with 128+128 cells per direction and "
-                  "a dense layer of 512 (the paper's network has 256+256 and 2000; at 16 times the "
-                  "default's cost it would not train in this project's CPU budget nor fit a small "
-                  "device).", "",
+                  "a dense layer of 512. The paper's network (256+256, dense 2000) was not trained: 13 "
+                  "times the default's multiply-adds (`make bench`: 48.3 M per frame), 3.5 MB of "
+                  "int8 weights and, at this budget, about 2 hours on one core, beyond what a small "
+                  "device or this project's CPU time affords.", "",
                   _table([_row("default (64+64, dense 256)", d,
                                f" {default['sizes']['params']:,} | {default['sizes']['avm_bytes']:,} | "
                                f"{int(info['macs_per_frame_exact']):,} |"),
@@ -375,7 +373,46 @@ def main() -> int:
                                f"{int(linfo['macs_per_frame_exact']):,} |")],
                          " params | .avm bytes (int8) | MACs per frame (exact) |"), "",
                   f"Animator state {int(linfo['state_bytes']):,} bytes against the default's "
-                  f"{int(info['state_bytes']):,}. " + LARGE_READING, ""]
+                  f"{int(info['state_bytes']):,}. Against the default it lowers MSE "
+                  f"({d['mse']:.0f} -> {g['mse']:.0f}) and moves both mouth errors towards zero "
+                  f"(ε bilabial {d['eps_bilabial']:+.3f} -> {g['eps_bilabial']:+.3f} px, ε "
+                  f"non-bilabial {d['eps_non_bilabial']:+.3f} -> {g['eps_non_bilabial']:+.3f}), "
+                  f"for {int(linfo['macs_per_frame_exact']) / int(info['macs_per_frame_exact']):.1f}"
+                  f" times the multiply-adds and "
+                  f"{large['sizes']['avm_bytes'] / default['sizes']['avm_bytes']:.1f} times the "
+                  "flash. `make bench` on a desktop core (session 2): 2.53 ms per output frame "
+                  "exact (real time x 11.9), 1.13 ms streaming, onnxruntime 0.56 ms on its float "
+                  "export. It earns its place on hosts (a PC, a Raspberry Pi class board, a "
+                  "phone: `avanim animate --model models/large.avm`, "
+                  "`Animator(\"models/large.avm\")`), but does not fit the 512 KB flash of the "
+                  "Cortex-M7 budget, so the default stays the shipped default and the Python "
+                  "package's built-in model. The float `large-f32.avm` is left out of the tree "
+                  "(3 MB); `python -m avanim_train.pipeline default --name large --size "
+                  "128,128,512 --ship` rebuilds all three files (34 min on one core).", ""]
+
+    pauses = _load(EXP / "pauses.json")
+    if pauses:
+        rows = []
+        for name, label in (("default", "default"), ("default-mse", "same network, L^MSE"),
+                            ("large", "large variant")):
+            r = pauses.get(name)
+            if r:
+                rows.append(f"| {label} | {r['eps_silence']:+.3f} | {r['pause_mouth_open_mean']:.3f} | "
+                            f"{100 * r['pause_shut_share']:.1f} % |")
+        t = next((pauses[n] for n in ("default", "large") if n in pauses), None)
+        if t:
+            rows.append(f"| Phoneme-to-AAM targets | 0 | {t['target_pause_mouth_open_mean']:.3f} | "
+                        f"{100 * t['target_pause_shut_share']:.1f} % |")
+        lines += ["## Pauses: does the mouth shut when nobody speaks?", "",
+                  "Beyond the paper's metrics, because a puppet that hangs its mouth open between "
+                  "phrases looks broken: on the clean multi-speaker test set, ε (eq. 13) over the "
+                  + (f"{t['n_silence']:,} " if t else "") +
+                  "silence frames, and the mouth_open control (0 = s1's bilabial closure, 1 = a "
+                  f"wide vowel) over the frames of pauses of {pauses['min_pause_frames']} output "
+                  "frames (210 ms) or longer, as a mean and as the share of frames at or below "
+                  "0.05 (shut).", "",
+                  "| system | ε silence (px) | mouth_open in pauses | pause frames shut |",
+                  "|---|---:|---:|---:|", *rows, ""]
 
     if default:
         rows = []

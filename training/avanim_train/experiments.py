@@ -15,6 +15,9 @@ once per model and never used to choose anything.
 - arch-dnn: Table III's other architecture, a feed-forward network on the
   flattened window (as the DNN of Taylor et al. 2016).
 - look-<R>: the look-ahead trade-off, right context R frames.
+- noise, pauses (``--only noise`` / ``--only pauses``, and at the end of a
+  full run): the full-size models (default, default-mse, large) by noise
+  level and in pauses; they train nothing.
 """
 from __future__ import annotations
 
@@ -24,6 +27,7 @@ import logging
 import time
 from dataclasses import replace
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -125,10 +129,65 @@ def noise_eval(names: tuple[str, ...] = ("default", "default-mse")) -> dict:
     return res
 
 
+def pause_eval(names: tuple[str, ...] = ("default", "default-mse", "large")) -> dict:
+    """Does the mouth shut in pauses? The full-size models on the clean
+    multi-speaker test set: eq. 13 over the SIL frames (against the
+    Phoneme-to-AAM targets), and the mouth_open control (0 = s1's bilabial
+    closure) over the SIL frames of pauses of 200 ms or more, mean and the share
+    of frames at or below 0.05."""
+    out_path = OUT / "pauses.json"
+    if out_path.exists():
+        return json.loads(out_path.read_text())
+    cfg = P.PipelineConfig()
+    face = P.load_face()
+    stage_a = P.run_stage_a(cfg, face)
+    test = [u for u in P.corpus_sets(cfg, face, stage_a)["test"] if u.condition == "clean"]
+    sil = P.PHONES.index("SIL")
+    c = face.controls[0]
+    min_run = 7  # output frames at 33.3 / s: 210 ms
+    res: dict = {"n_utterances": len(test), "min_pause_frames": min_run}
+    for name in names:
+        path = P.WORK / "models" / f"{name}.trained.pt"
+        if not path.exists():
+            continue
+        m = P.load_trained(path)
+        preds = P.predictions(m, test)
+        r = dict(P.score(face, test, preds)["all"])
+        opens, ref_opens = [], []
+        for u, p in zip(test, preds):
+            is_sil = (u.phones == sil).astype(int)
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], is_sil, [0]])))
+            keep = np.zeros(len(is_sil), bool)
+            for lo_i, hi_i in zip(edges[::2], edges[1::2]):
+                if hi_i - lo_i >= min_run:
+                    keep[lo_i:hi_i] = True
+            if not keep.any():
+                continue
+            for a, store in ((p, opens), (u.targets, ref_opens)):
+                lm = face.landmarks(a[keep].astype(np.float64)).reshape(int(keep.sum()), -1, 2)
+                d = np.linalg.norm(lm[:, c.p] - lm[:, c.q], axis=1)
+                store.append(np.maximum(0.0, (d - c.lo) / (c.hi - c.lo)))
+        mo, ro = np.concatenate(opens), np.concatenate(ref_opens)
+        r.update(pause_frames=int(mo.size), pause_mouth_open_mean=float(mo.mean()),
+                 pause_shut_share=float((mo <= 0.05).mean()),
+                 target_pause_mouth_open_mean=float(ro.mean()),
+                 target_pause_shut_share=float((ro <= 0.05).mean()))
+        res[name] = r
+        log.info("pauses %s: %s", name, r)
+    OUT.mkdir(parents=True, exist_ok=True)
+    out_path.write_text(json.dumps(res, indent=1, default=float))
+    return res
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--only", nargs="*", default=None, help="experiment name prefixes")
     args = ap.parse_args(argv)
+    if args.only == ["pauses"]:
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+        torch.set_num_threads(1)
+        pause_eval()
+        return 0
     if args.only == ["noise"]:
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
         torch.set_num_threads(1)
@@ -196,6 +255,9 @@ def main(argv: list[str] | None = None) -> int:
         for a in ALPHAS:
             if want(f"s1-{set_name}-{a:g}"):
                 s1_model(f"s1-{set_name}-{a:g}", spec(set_name, a))
+    if args.only is None:  # the evaluations of the full-size models (make model, pipeline --name ...)
+        noise_eval()
+        pause_eval()
     return 0
 
 

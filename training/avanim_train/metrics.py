@@ -167,9 +167,11 @@ def evaluate(
     """The Table I numbers of one utterance (or of frames already pooled).
 
     Returns ``{"mse", "gv", "eps_bilabial", "eps_non_bilabial", "n_bilabial",
-    "n_non_bilabial"}``: eq. 3 of ``a_ref`` vs ``a_est``, eq. 10 of
-    ``a_est``, eq. 13 over the bilabial and the non-bilabial frames (NaN when
-    there are none), and the frame counts. ``include_silence`` as in
+    "n_non_bilabial", "eps_silence", "n_silence"}``: eq. 3 of ``a_ref`` vs
+    ``a_est``, eq. 10 of ``a_est``, eq. 13 over the bilabial and the
+    non-bilabial frames (NaN when there are none), and the frame counts; and,
+    beyond the paper, eq. 13 over the pauses (SIL frames), where the product
+    must shut the mouth too. ``include_silence`` as in
     :func:`non_bilabial_mask`.
     """
     a_ref, a_est = _frames(a_ref, "a_ref"), _frames(a_est, "a_est")
@@ -177,6 +179,7 @@ def evaluate(
     delta_est = mouth_opening(landmarks_est, top, bottom)
     bil = bilabial_mask(phones)
     non = non_bilabial_mask(phones, include_silence=include_silence)
+    sil = np.array([p == SIL for p in _labels(phones)], dtype=bool)
     lengths = {len(a_ref), len(a_est), len(delta_ref), len(delta_est), len(bil)}
     if len(lengths) != 1:
         raise ValueError(
@@ -190,6 +193,8 @@ def evaluate(
         "eps_non_bilabial": mouth_error(delta_ref, delta_est, non),
         "n_bilabial": int(bil.sum()),
         "n_non_bilabial": int(non.sum()),
+        "eps_silence": mouth_error(delta_ref, delta_est, sil),
+        "n_silence": int(sil.sum()),
     }
 
 
