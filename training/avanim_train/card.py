@@ -430,13 +430,14 @@ def main() -> int:
     noise = _load(EXP / "noise.json")
     if noise:
         rows = []
-        for name in ("default", "default-mse"):
+        for name in ("default", "default-mse", "large"):
             for c in noise["conditions"]:
                 if name in noise:
                     rows.append(_row(f"{name}, {c}", noise[name][c]))
         lines += ["## By noise level (speechocean762 test speakers and held-out TTS voices)", "",
                   "Noise added at the given SNR to the test audio; scored against the clean "
-                  "Phoneme-to-AAM targets. `default-mse` is the same network trained with L^MSE.", "",
+                  "Phoneme-to-AAM targets. `default-mse` is the same network trained with L^MSE, "
+                  "`large` the larger variant.", "",
                   _table(rows), ""]
 
     looks = [(r, _load(EXP / f"look-{r}.json")) for r in (16, 10, 5)]

@@ -95,7 +95,7 @@ def _run(name: str, fn) -> dict:
     return res
 
 
-def noise_eval(names: tuple[str, ...] = ("default", "default-mse")) -> dict:
+def noise_eval(names: tuple[str, ...] = ("default", "default-mse", "large")) -> dict:
     """Results by noise level: the default-size models on the speech test sets
     (speechocean762 test speakers, held-out TTS voices) under the fixed test
     conditions of augment.TEST_CONDITIONS, scored against the clean targets."""
