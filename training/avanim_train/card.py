@@ -123,6 +123,20 @@ def sweep_summary(prefix: str, sets: list[str], alpha: float, key_res: str, base
     return out
 
 
+def sweep_section(prefix: str, sets: list[str], alphas: list[float], key_res: str,
+                  base: dict | None, heading: str, title: str, intro: str,
+                  reading: list[str]) -> list[str]:
+    """A sweep's card section: plot, table, the move at the smallest alpha,
+    and what it shows; nothing when none of its experiments has run."""
+    fig = f"alpha_sweep_{prefix}.png"
+    if not sweep_plot(prefix, sets, alphas, key_res, base, FIG / fig, title):
+        return []
+    return [f"## {heading}", "", intro, "", f"![alpha sweep {prefix}](figures/{fig})", "",
+            _table([_row("MSE (α = 1)", base), *sweep_rows(prefix, sets, alphas, key_res)]), "",
+            f"At α = {min(alphas):g}, against α = 1:", "",
+            *sweep_summary(prefix, sets, min(alphas), key_res, base), "", *reading, ""]
+
+
 def best_by_validation(prefix: str, sets: list[str], alphas: list[float], key_val: str
                        ) -> tuple[str, dict] | None:
     """The CO configuration with the smallest total mouth error on the
@@ -301,36 +315,24 @@ def main() -> int:
 
     from .experiments import ALPHAS, MS_ALPHAS, MS_SETS, SETS
 
-    if sweep_plot("s1", list(SETS), list(ALPHAS), "test_real", t_synth and t_synth["test_real"],
-                  FIG / "alpha_sweep_s1.png", "Fig. 4-7 analogue: GRID s1 test, α = 1 is MSE"):
-        lines += ["## Fig. 4-7: the perceptual weight α on s1", "",
-                  "C = closure-only loss (eq. 8), CO = closure and opening (eq. 7), over the "
-                  "coefficient sets {a(2)}, {a(2), a(5), a(9)} (our AAM's analogue of the paper's "
-                  "A_135: a(2) is the mode that opens the mouth) and all coefficients. Small "
-                  "models (32+32 cells, 6 epochs) trained on GRID s1 with synthetic targets and "
-                  "scored against the real tracks of its test sentences; alphas "
-                  + ", ".join(f"{a:g}" for a in sorted(ALPHAS, reverse=True))
-                  + " (and 1 = MSE, the Table I Synth row).", "",
-                  "![alpha sweep s1](figures/alpha_sweep_s1.png)", "",
-                  _table([_row("MSE (α = 1)", t_synth and t_synth["test_real"]),
-                          *sweep_rows("s1", list(SETS), list(ALPHAS), "test_real")]), "",
-                  f"At α = {min(ALPHAS):g}, against α = 1:", "",
-                  *sweep_summary("s1", list(SETS), min(ALPHAS), "test_real",
-                                 t_synth and t_synth["test_real"]), "", *S1_READING, ""]
+    lines += sweep_section(
+        "s1", list(SETS), list(ALPHAS), "test_real", t_synth and t_synth["test_real"],
+        "Fig. 4-7: the perceptual weight α on s1", "Fig. 4-7 analogue: GRID s1 test, α = 1 is MSE",
+        "C = closure-only loss (eq. 8), CO = closure and opening (eq. 7), over the "
+        "coefficient sets {a(2)}, {a(2), a(5), a(9)} (our AAM's analogue of the paper's "
+        "A_135: a(2) is the mode that opens the mouth) and all coefficients. Small "
+        "models (32+32 cells, 6 epochs) trained on GRID s1 with synthetic targets and "
+        "scored against the real tracks of its test sentences; alphas "
+        + ", ".join(f"{a:g}" for a in sorted(ALPHAS, reverse=True))
+        + " (and 1 = MSE, the Table I Synth row).", S1_READING)
     ms_base = _load(EXP / "ms-mse.json")
-    if sweep_plot("ms", list(MS_SETS), list(MS_ALPHAS), "test", ms_base and ms_base["test"],
-                  FIG / "alpha_sweep_ms.png", "Fig. 8 analogue: multi-speaker test, α = 1 is MSE"):
-        lines += ["## Fig. 8: held-out speakers and voices", "",
-                  "The same five sets as Fig. 8 (C_2, CO_2, C_259, CO_259, CO_ALL), small "
-                  "models (32+32 cells, dense 128, 6 epochs of 40,000 windows) trained on the "
-                  "whole multi-speaker corpus and scored against the Phoneme-to-AAM targets of "
-                  "the test speakers and voices (no video exists for them), as in the paper.", "",
-                  "![alpha sweep ms](figures/alpha_sweep_ms.png)", "",
-                  _table([_row("MSE (α = 1)", ms_base and ms_base["test"]),
-                          *sweep_rows("ms", list(MS_SETS), list(MS_ALPHAS), "test")]), "",
-                  f"At α = {min(MS_ALPHAS):g}, against α = 1:", "",
-                  *sweep_summary("ms", list(MS_SETS), min(MS_ALPHAS), "test",
-                                 ms_base and ms_base["test"]), "", *MS_READING, ""]
+    lines += sweep_section(
+        "ms", list(MS_SETS), list(MS_ALPHAS), "test", ms_base and ms_base["test"],
+        "Fig. 8: held-out speakers and voices", "Fig. 8 analogue: multi-speaker test, α = 1 is MSE",
+        "The same five sets as Fig. 8 (C_2, CO_2, C_259, CO_259, CO_ALL), small "
+        "models (32+32 cells, dense 128, 6 epochs of 40,000 windows) trained on the "
+        "whole multi-speaker corpus and scored against the Phoneme-to-AAM targets of "
+        "the test speakers and voices (no video exists for them), as in the paper.", MS_READING)
 
     arch = _load(EXP / "arch-dnn.json")
     dmse = _load(RES / "default-mse.json")

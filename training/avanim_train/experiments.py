@@ -81,6 +81,13 @@ def load_model(name: str) -> P.Trained:
     return P.load_trained(P.WORK / "models" / "exp" / f"{name}.pt")
 
 
+def _setup() -> tuple[P.PipelineConfig, P.FaceModel, P.PhoneToAam]:
+    """The pipeline configuration, the target face and stage A (all cached)."""
+    cfg = P.PipelineConfig()
+    face = P.load_face()
+    return cfg, face, P.run_stage_a(cfg, face)
+
+
 def _run(name: str, fn) -> dict:
     path = OUT / f"{name}.json"
     if path.exists():
@@ -105,9 +112,7 @@ def noise_eval(names: tuple[str, ...] = ("default", "default-mse", "large")) -> 
     out_path = OUT / "noise.json"
     if out_path.exists():
         return json.loads(out_path.read_text())
-    cfg = P.PipelineConfig()
-    face = P.load_face()
-    stage_a = P.run_stage_a(cfg, face)
+    cfg, face, stage_a = _setup()
     entries = [e for e in corpus.load_manifest() if e["split"] == "test"
                and e["source"] in ("speechocean762", "tts-espeak", "tts-flite")]
     babble = aug.babble_bank_from_manifest([e for e in corpus.load_manifest() if e["split"] == "test"],
@@ -138,9 +143,7 @@ def pause_eval(names: tuple[str, ...] = ("default", "default-mse", "large")) -> 
     out_path = OUT / "pauses.json"
     if out_path.exists():
         return json.loads(out_path.read_text())
-    cfg = P.PipelineConfig()
-    face = P.load_face()
-    stage_a = P.run_stage_a(cfg, face)
+    cfg, face, stage_a = _setup()
     test = [u for u in P.corpus_sets(cfg, face, stage_a)["test"] if u.condition == "clean"]
     sil = P.PHONES.index("SIL")
     c = face.controls[0]
@@ -183,21 +186,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--only", nargs="*", default=None, help="experiment name prefixes")
     args = ap.parse_args(argv)
-    if args.only == ["pauses"]:
-        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
-        torch.set_num_threads(1)
-        pause_eval()
-        return 0
-    if args.only == ["noise"]:
-        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
-        torch.set_num_threads(1)
-        noise_eval()
-        return 0
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     torch.set_num_threads(1)
-    cfg = P.PipelineConfig()
-    face = P.load_face()
-    stage_a = P.run_stage_a(cfg, face)
+    evals = {"noise": noise_eval, "pauses": pause_eval}
+    if args.only and all(o in evals for o in args.only):  # evaluations only: no training sets needed
+        for o in args.only:
+            evals[o]()
+        return 0
+    cfg, face, stage_a = _setup()
     sets = P.corpus_sets(cfg, face, stage_a)
     conf = P.model_conf(cfg, face.n_aam)
     s1 = {k: [u for u in v if u.source == "grid-s1"] for k, v in sets.items()}
