@@ -147,3 +147,11 @@ def test_evaluate_pooled_concatenates():
     assert math.isnan(alone["eps_bilabial"]) and alone["n_bilabial"] == 0
     with pytest.raises(ValueError):
         evaluate_pooled([(A_REF, A_EST, LM_REF, LM_EST, PH[:3])])
+
+
+def test_true_runs():
+    from avanim_train.metrics import true_runs
+
+    assert true_runs([0, 1, 1, 0, 1]) == [(1, 3), (4, 5)]
+    assert true_runs([1, 1]) == [(0, 2)]
+    assert true_runs([0, 0]) == [] and true_runs([]) == []

@@ -1,10 +1,11 @@
 """`make bench`: what the C core costs, beside onnxruntime on the same network.
 
 For each trained model in models/ that has its .onnx beside it (the shipped
-default, the larger variant), and for hidden sizes 64, 128 and 256 (256 cells with a 2000-unit dense layer is
-the paper's size) this writes random int8 models with the shipped layout,
-runs the C core over speech with both schedules (``build/avanim_run
---bench``, CPU time, one thread) and prints one line per model and schedule:
+default, the larger variant), and for random int8 models of the shipped
+layout with hidden sizes 64, 128 and 256 (256 cells with a 2000-unit dense
+layer is the paper's size), this runs the C core over speech with both
+schedules (``build/avanim_run --bench``, CPU time, one thread) and prints one
+line per model and schedule:
 
     bench model=h64 schedule=streaming us_per_frame=... rtf=... state_bytes=...
           model_bytes=... macs_per_frame=...

@@ -138,15 +138,18 @@ def pause_eval(names: tuple[str, ...] = ("default", "default-mse", "large")) -> 
     """Does the mouth shut in pauses? The full-size models on the clean
     multi-speaker test set: eq. 13 over the SIL frames (against the
     Phoneme-to-AAM targets), and the mouth_open control (0 = s1's bilabial
-    closure) over the SIL frames of pauses of 200 ms or more, mean and the share
+    closure) over the SIL frames of pauses of 210 ms or more, mean and the share
     of frames at or below 0.05."""
+    from .metrics import true_runs
+    from .reference import synthesize
+
     out_path = OUT / "pauses.json"
     if out_path.exists():
         return json.loads(out_path.read_text())
     cfg, face, stage_a = _setup()
     test = [u for u in P.corpus_sets(cfg, face, stage_a)["test"] if u.condition == "clean"]
     sil = P.PHONES.index("SIL")
-    c = face.controls[0]
+    aam = face.avm_aam()  # the controls exactly as the C core computes them
     min_run = 7  # output frames at 33.3 / s: 210 ms
     res: dict = {"n_utterances": len(test), "min_pause_frames": min_run}
     for name in names:
@@ -158,18 +161,14 @@ def pause_eval(names: tuple[str, ...] = ("default", "default-mse", "large")) -> 
         r = dict(P.score(face, test, preds)["all"])
         opens, ref_opens = [], []
         for u, p in zip(test, preds):
-            is_sil = (u.phones == sil).astype(int)
-            edges = np.flatnonzero(np.diff(np.concatenate([[0], is_sil, [0]])))
-            keep = np.zeros(len(is_sil), bool)
-            for lo_i, hi_i in zip(edges[::2], edges[1::2]):
+            keep = np.zeros(len(u.phones), bool)
+            for lo_i, hi_i in true_runs(u.phones == sil):
                 if hi_i - lo_i >= min_run:
                     keep[lo_i:hi_i] = True
             if not keep.any():
                 continue
             for a, store in ((p, opens), (u.targets, ref_opens)):
-                lm = face.landmarks(a[keep].astype(np.float64)).reshape(int(keep.sum()), -1, 2)
-                d = np.linalg.norm(lm[:, c.p] - lm[:, c.q], axis=1)
-                store.append(np.maximum(0.0, (d - c.lo) / (c.hi - c.lo)))
+                store.append(synthesize(aam, a[keep].astype(np.float64))[1][:, 0])  # mouth_open
         mo, ro = np.concatenate(opens), np.concatenate(ref_opens)
         r.update(pause_frames=int(mo.size), pause_mouth_open_mean=float(mo.mean()),
                  pause_shut_share=float((mo <= 0.05).mean()),

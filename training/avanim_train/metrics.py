@@ -113,6 +113,13 @@ def mouth_error(delta_ref: Any, delta_est: Any, mask: Any = None) -> float:
     return float(np.mean(ref - est))
 
 
+def true_runs(mask: Any) -> list[tuple[int, int]]:
+    """``(start, end)`` of each run of true values in a 1-D mask (end exclusive)."""
+    m = np.asarray(mask, dtype=bool).reshape(-1).astype(np.int8)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], m, [0]])))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
+
+
 def _labels(phones: Any) -> list[str]:
     """Phone labels as canonical strings; integer arrays index :data:`PHONES`."""
     arr = np.asarray(phones)

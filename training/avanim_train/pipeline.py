@@ -117,9 +117,7 @@ def _closure_calibrated(face: FaceModel) -> Control:
         all_d.append(d[valid])
         bil = np.isin(ph, [PHONES.index(p) for p in ("P", "B", "M")]) & valid
         # the most closed frame of each run of bilabial frames
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], bil.astype(int), [0]])))
-        for lo_i, hi_i in zip(edges[::2], edges[1::2]):
-            minima.append(d[lo_i:hi_i].min())
+        minima += [d[lo_i:hi_i].min() for lo_i, hi_i in metrics.true_runs(bil)]
     lo = float(np.median(minima))
     hi = float(np.percentile(np.concatenate(all_d), 98))
     log.info("mouth_open calibration: lo %.3f px (median bilabial closure of %d), hi %.3f px",
@@ -469,9 +467,9 @@ def group_of(u: Utt) -> str:
 
 
 def run_default(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
-                loss: str = DEFAULT_LOSS, name: str = "default", ship: bool | None = None) -> dict:
-    """Train stage C on the whole corpus with ``cfg.train``; ``ship`` (default:
-    only for "default") writes models/<name>.avm, -f32.avm and .onnx."""
+                loss: str = DEFAULT_LOSS, name: str = "default", ship: bool = False) -> dict:
+    """Train stage C on the whole corpus with ``cfg.train``; the default, and
+    any model with ``ship``, is written to models/<name>.avm, -f32.avm and .onnx."""
     sets = corpus_sets(cfg, face, stage_a)
     conf = model_conf(cfg, face.n_aam)
     model = fit(cfg, conf, sets["train"], sets["val"], loss)
@@ -485,7 +483,7 @@ def run_default(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
         "dense": cfg.train.dense, "mouth_coeffs_0based": face.mouth_coeffs,
         "created": time.strftime("%Y-%m-%d"),
     }
-    if ship if ship is not None else name == "default":
+    if ship or name == "default":
         sizes = export(model, face, name, meta)
         if name == "default":
             export_face(name)
@@ -613,13 +611,15 @@ def main(argv: list[str] | None = None) -> int:
             h1, h2, dense = (int(v) for v in args.size.split(","))
         except ValueError:
             ap.error(f"--size {args.size}: expected three integers H1,H2,DENSE")
+        if min(h1, h2, dense) < 1:
+            ap.error(f"--size {args.size}: sizes must be positive")
         cfg = replace(cfg, train=replace(cfg.train, hidden1=h1, hidden2=h2, dense=dense))
     t0 = time.time()
     face = load_face()
     if args.step in ("stage-a", "default", "all"):
         stage_a = run_stage_a(cfg, face, force=args.force)
     if args.step in ("default", "all"):
-        run_default(cfg, face, stage_a, loss=args.loss, name=args.name, ship=args.ship or None)
+        run_default(cfg, face, stage_a, loss=args.loss, name=args.name, ship=args.ship)
     log.info("done in %.0f s", time.time() - t0)
     return 0
 
