@@ -173,7 +173,7 @@ void host_hal(host_port *p, fw_hal *hal)
 }
 
 void host_run(host_port *p, void *dev, void (*step)(void *dev),
-              void (*row)(void *dev, FILE *trace, double t_s),
+              void (*row)(void *dev, const host_port *p, FILE *trace, double t_s),
               FILE *trace, double trace_ms, double duration_s)
 {
     const uint64_t t0 = host_now_us(), period = (uint64_t)(trace_ms * 1000.0);
@@ -186,14 +186,14 @@ void host_run(host_port *p, void *dev, void (*step)(void *dev),
         step(dev);
         now = host_now_us();
         if (trace && now >= next_trace) {
-            row(dev, trace, (double)(now - t0) * 1e-6);
+            row(dev, p, trace, (double)(now - t0) * 1e-6);
             next_trace += period;
             if (next_trace < now)
                 next_trace = now + period;
         }
     }
     if (trace)
-        row(dev, trace, (double)(host_now_us() - t0) * 1e-6);
+        row(dev, p, trace, (double)(host_now_us() - t0) * 1e-6);
 }
 
 double host_num(const char *opt, const char *value, double lo, double hi)

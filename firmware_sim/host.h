@@ -48,10 +48,10 @@ void host_signals(void);
 int host_stopping(void);
 
 /* The main loop of a simulated board: step(dev) after each wait for bytes,
- * row(dev, trace, t) every trace_ms (and once at the end) when trace is not
+ * row(dev, p, trace, t) every trace_ms (and once at the end) when trace is not
  * NULL, until a signal or, when duration_s > 0, that many seconds. */
 void host_run(host_port *p, void *dev, void (*step)(void *dev),
-              void (*row)(void *dev, FILE *trace, double t_s),
+              void (*row)(void *dev, const host_port *p, FILE *trace, double t_s),
               FILE *trace, double trace_ms, double duration_s);
 
 /* "--name value" parsing: a number in [lo, hi], or a message and exit(2). */

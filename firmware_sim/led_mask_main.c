@@ -62,9 +62,10 @@ static void step(void *dev)
     led_mask_step(dev);
 }
 
-static void trace_row(void *dev, FILE *f, double t)
+static void trace_row(void *dev, const host_port *p, FILE *f, double t)
 {
     const led_mask *lm = dev;
+    (void)p;
     fprintf(f, "%.4f,%s,%lu,%lu,%lu,%lu,%d,%d,%lu,%lu\n", t, state_name[lm->link.state],
             (unsigned long)lm->link.good, (unsigned long)lm->link.bad, (unsigned long)lm->link.lost,
             (unsigned long)lm->link.failsafes, lm->shown_open, lm->shown_width,

@@ -30,20 +30,15 @@ static void usage(void)
     exit(2);
 }
 
-typedef struct {
-    servo_board *sb;
-    const host_port *port; /* the pulses as the outputs saw them */
-} board;
-
 static void step(void *dev)
 {
-    servo_board_step(((board *)dev)->sb);
+    servo_board_step(dev);
 }
 
-static void trace_row(void *dev, FILE *f, double t)
+/* p: the pulses as the outputs saw them */
+static void trace_row(void *dev, const host_port *p, FILE *f, double t)
 {
-    const servo_board *sb = ((board *)dev)->sb;
-    const host_port *p = ((board *)dev)->port;
+    const servo_board *sb = dev;
     fprintf(f, "%.4f,%s,%s,%lu,%lu,%lu,%lu", t, state_name[sb->link.state], rx_name[sb->rx],
             (unsigned long)sb->link.good, (unsigned long)sb->link.bad, (unsigned long)sb->link.lost,
             (unsigned long)sb->link.failsafes);
@@ -124,8 +119,7 @@ int main(int argc, char **argv)
             fprintf(trace, ",s%u_target_us,s%u_pos_us,s%u_pulse_us", i, i, i);
         fputc('\n', trace);
     }
-    board dev = {&sb, &port};
-    host_run(&port, &dev, step, trace_row, trace, trace_ms, duration);
+    host_run(&port, &sb, step, trace_row, trace, trace_ms, duration);
     if (trace)
         fclose(trace);
     printf("servo_board: good %lu bad %lu lost %lu failsafes %lu frames %lu\n",
