@@ -63,6 +63,8 @@ enum {
     AVANIM_ERR_RATE = -6,          /* input sample rate is neither the model's nor 3x it */
     AVANIM_ERR_STATE = -7,         /* object not initialised, or used after flush */
     AVANIM_ERR_PLATFORM = -8,      /* host is not little-endian IEEE-754 */
+    AVANIM_ERR_NONFINITE_OUTPUT = -9, /* the model made a NaN or infinite value (a corrupt
+                                         model); the frame was not written; reset */
 
     AVANIM_ERR_MODEL_TRUNCATED = -20,   /* blob shorter than its header says */
     AVANIM_ERR_MODEL_MAGIC = -21,       /* not an .avm file */
@@ -78,7 +80,9 @@ enum {
     AVANIM_ERR_MODEL_LIMIT = -31,       /* a dimension exceeds the configured maxima */
     AVANIM_ERR_MODEL_TYPE = -32,        /* unknown weight type or activation */
     AVANIM_ERR_MODEL_VALUE = -33,       /* a parameter is non-finite or out of its range */
-    AVANIM_ERR_MODEL_CONFIG = -34       /* front-end or window configuration invalid */
+    AVANIM_ERR_MODEL_CONFIG = -34,      /* front-end or window configuration invalid */
+    AVANIM_ERR_MODEL_SCALE = -35,       /* an int8 row scale is non-finite, zero, negative or too large */
+    AVANIM_ERR_MODEL_NORM = -36         /* normalisation non-finite, too large, or an inverse deviation <= 0 */
 };
 
 /* A sentence describing a result code (never NULL; static storage). */
@@ -178,7 +182,16 @@ int avanim_animator_reset(avanim_animator *anim);
  * max_frames large enough, see avanim_animator_max_frames()). The result does
  * not depend on how the signal is cut into pushes. A chunk holding a NaN or
  * infinite sample is refused whole with AVANIM_ERR_NONFINITE and the state is
- * untouched. */
+ * untouched. Pushing nothing (n_samples = 0, pcm may be NULL) is a no-op that
+ * returns 0 whatever max_frames is. `pcm` and `frames` need no particular
+ * alignment: they are read and written bytewise.
+ *
+ * A frame is never written with a NaN or infinite value: if the network or
+ * the synthesis makes one (only a corrupt model can: the parser checks every
+ * parameter, but not their products), the call returns
+ * AVANIM_ERR_NONFINITE_OUTPUT with *n_consumed and *n_frames saying how far
+ * it got (the frames before it are good), and every later process() or
+ * flush() returns it too until reset(). */
 int avanim_animator_process_f32(avanim_animator *anim, const float *pcm, size_t n_samples,
                                 size_t *n_consumed, avanim_frame *frames, size_t max_frames,
                                 size_t *n_frames);

@@ -27,6 +27,7 @@ typedef struct {
     uint32_t th, tc;                /* fresh-run states */
     uint32_t gates, x2, h2, dense;  /* 4*max(H); 2*H1; 2*H2; D */
     uint32_t y, acc, raw;           /* K_VB x D_V; K_VB x D_V; C */
+    uint32_t frame;                 /* the frame being made, copied out bytewise */
     uint32_t total;
 } layout;
 
@@ -37,6 +38,7 @@ struct avanim_animator {
     int decimate;
     int flushing, done;
     int carried;                 /* streaming: first window done */
+    int failed;                  /* a non-finite output: refused until reset */
     const avanim_model *model;
     layout lay;
     uint64_t n_in;               /* input samples consumed (input rate) */
@@ -79,6 +81,7 @@ static void make_layout(const avanim_model *m, layout *L)
     L->y = grab(&cur, F * m->k_vb * m->n_aam);
     L->acc = grab(&cur, F * m->k_vb * m->n_aam);
     L->raw = grab(&cur, F * C);
+    L->frame = grab(&cur, sizeof(avanim_frame));
     L->total = (cur + 15u) & ~15u;
 }
 
@@ -190,9 +193,23 @@ static void run_window(avanim_animator *a, int64_t w)
     a->carried = 1;
 }
 
+static int frame_finite(const avanim_model *m, const avanim_frame *f)
+{
+    int ok = 1;
+    for (uint32_t j = 0; j < m->n_aam; j++)
+        ok &= isfinite(f->aam[j]) != 0;
+    for (uint32_t j = 0; j < 2u * m->n_landmarks; j++)
+        ok &= isfinite(f->landmarks[j]) != 0;
+    for (int k = 0; k < AVANIM_N_CONTROLS; k++)
+        ok &= isfinite(f->controls[k]) != 0;
+    return ok;
+}
+
 /* Add window w's predictions to the accumulators; if that completes output
- * frame w - K_VB/2, write it to *out and return 1. */
-static int accumulate(avanim_animator *a, int64_t w, avanim_frame *out)
+ * frame w - K_VB/2, copy it to `out` (any alignment) and return 1. A frame
+ * holding a non-finite value (a corrupt model: every parameter is finite, but
+ * their products need not be) is never written: AVANIM_ERR_NONFINITE_OUTPUT. */
+static int accumulate(avanim_animator *a, int64_t w, unsigned char *out)
 {
     const avanim_model *m = a->model;
     const uint32_t kvb = m->k_vb, D = m->n_aam, half = kvb / 2u;
@@ -213,20 +230,27 @@ static int accumulate(avanim_animator *a, int64_t w, avanim_frame *out)
         return 0;
     float *slot = acc + (size_t)ring_slot(done, kvb) * D;
     const float inv = 1.0f / (float)kvb;
-    memset(out, 0, sizeof *out);
-    out->index = (uint64_t)done;
-    out->time_us = (uint64_t)done * (uint64_t)(m->stride * m->mfcc.hop) * 1000000u /
-                   m->mfcc.sample_rate;
+    avanim_frame *f = (avanim_frame *)(void *)((unsigned char *)a + a->lay.frame);
+    memset(f, 0, sizeof *f);
+    f->index = (uint64_t)done;
+    f->time_us = (uint64_t)done * (uint64_t)(m->stride * m->mfcc.hop) * 1000000u /
+                 m->mfcc.sample_rate;
     for (uint32_t j = 0; j < D; j++)
-        out->aam[j] = slot[j] * inv;
+        f->aam[j] = slot[j] * inv;
     zero(slot, D);
-    av_aam_synthesize(m, out->aam, out->landmarks, out->controls);
+    av_aam_synthesize(m, f->aam, f->landmarks, f->controls);
     a->next_out = (uint64_t)done + 1u;
+    if (!frame_finite(m, f)) {
+        a->failed = 1;
+        return AVANIM_ERR_NONFINITE_OUTPUT;
+    }
+    memcpy(out, f, sizeof *f);
     return 1;
 }
 
-/* One model-rate sample through MFCC and the network; returns frames written (0 or 1). */
-static int step_model_sample(avanim_animator *a, float x, avanim_frame *out)
+/* One model-rate sample through MFCC and the network; returns frames written
+ * (0 or 1) or a negative AVANIM_ERR_*. */
+static int step_model_sample(avanim_animator *a, float x, unsigned char *out)
 {
     const avanim_model *m = a->model;
     const uint32_t C = m->mfcc.n_ceps;
@@ -243,12 +267,15 @@ static int step_model_sample(avanim_animator *a, float x, avanim_frame *out)
     while (a->next_window * (int64_t)m->stride + (int64_t)m->right <= newest) {
         int64_t w = a->next_window++;
         run_window(a, w);
-        produced += accumulate(a, w, out);
+        int r = accumulate(a, w, out);
+        if (r < 0)
+            return r;
+        produced += r;
     }
     return produced;
 }
 
-static int step_input_sample(avanim_animator *a, float x, avanim_frame *out)
+static int step_input_sample(avanim_animator *a, float x, unsigned char *out)
 {
     if (a->decimate) {
         float y;
@@ -282,7 +309,7 @@ static void clear_state(avanim_animator *a)
     av_mfcc_silence((const av_mfcc *)(const void *)(base + a->lay.mfcc), sil);
     for (uint32_t i = 0; i < m->mfcc.n_ceps; i++)
         sil[i] = (sil[i] - m->norm_mean[i]) * m->norm_inv_std[i];
-    a->flushing = a->done = a->carried = 0;
+    a->flushing = a->done = a->carried = a->failed = 0;
     a->n_in = 0;
     a->n_mfcc = 0;
     a->next_window = -(int64_t)(m->k_vb / 2u);
@@ -343,52 +370,75 @@ int avanim_animator_reset(avanim_animator *a)
     return AVANIM_OK;
 }
 
-static int process(avanim_animator *a, const float *pf, const int16_t *ps, size_t n,
+/* Sample i of a PCM array of any alignment (memcpy: no misaligned load). */
+static float sample_at(const unsigned char *pcm, int is_f32, size_t i)
+{
+    if (is_f32) {
+        float x;
+        memcpy(&x, pcm + i * sizeof x, sizeof x);
+        return x;
+    }
+    int16_t v;
+    memcpy(&v, pcm + i * sizeof v, sizeof v);
+    return (float)v * (1.0f / 32768.0f);
+}
+
+/* PCM and frames may have any alignment: samples are read and frames
+ * written bytewise (memcpy). */
+static int process(avanim_animator *a, const void *pcm, int is_f32, size_t n,
                    size_t *n_consumed, avanim_frame *frames, size_t max_frames, size_t *n_frames)
 {
     if (n_consumed)
         *n_consumed = 0;
     if (n_frames)
         *n_frames = 0;
-    if (!a || !n_frames || (n && !pf && !ps) || (max_frames && !frames))
+    if (!a || !n_frames || (n && !pcm) || (max_frames && !frames))
         return AVANIM_ERR_NULL;
     if (a->magic != ANIM_MAGIC || a->flushing)
         return AVANIM_ERR_STATE;
+    if (a->failed)
+        return AVANIM_ERR_NONFINITE_OUTPUT;
+    if (n == 0)
+        return AVANIM_OK; /* pushing nothing is not an error, whatever max_frames is */
     if (!n_consumed && max_frames < avanim_animator_max_frames(a, n))
         return AVANIM_ERR_SMALL_BUFFER; /* could not say how far it got */
-    if (pf)
+    const unsigned char *p = (const unsigned char *)pcm;
+    if (is_f32)
         for (size_t i = 0; i < n; i++)
-            if (!isfinite(pf[i]))
+            if (!isfinite(sample_at(p, 1, i)))
                 return AVANIM_ERR_NONFINITE;
 
+    unsigned char *out = (unsigned char *)frames;
     size_t i = 0, got = 0;
-    for (; i < n && got < max_frames; i++) {
-        float x = pf ? pf[i] : (float)ps[i] * (1.0f / 32768.0f);
-        got += (size_t)step_input_sample(a, x, frames + got);
+    int err = AVANIM_OK;
+    while (i < n && got < max_frames) {
+        int r = step_input_sample(a, sample_at(p, is_f32, i), out + got * sizeof(avanim_frame));
+        i++;
+        if (r < 0) {
+            err = r;
+            break;
+        }
+        got += (size_t)r;
     }
     a->n_in += i;
     if (n_consumed)
         *n_consumed = i;
     *n_frames = got;
-    return AVANIM_OK;
+    return err;
 }
 
 int avanim_animator_process_f32(avanim_animator *a, const float *pcm, size_t n,
                                 size_t *n_consumed, avanim_frame *frames, size_t max_frames,
                                 size_t *n_frames)
 {
-    if (!pcm && n)
-        return AVANIM_ERR_NULL;
-    return process(a, pcm, NULL, n, n_consumed, frames, max_frames, n_frames);
+    return process(a, pcm, 1, n, n_consumed, frames, max_frames, n_frames);
 }
 
 int avanim_animator_process_s16(avanim_animator *a, const int16_t *pcm, size_t n,
                                 size_t *n_consumed, avanim_frame *frames, size_t max_frames,
                                 size_t *n_frames)
 {
-    if (!pcm && n)
-        return AVANIM_ERR_NULL;
-    return process(a, NULL, pcm, n, n_consumed, frames, max_frames, n_frames);
+    return process(a, pcm, 0, n, n_consumed, frames, max_frames, n_frames);
 }
 
 size_t avanim_animator_max_frames(const avanim_animator *a, size_t n)
@@ -409,6 +459,8 @@ int avanim_animator_flush(avanim_animator *a, avanim_frame *frames, size_t max_f
         return AVANIM_ERR_NULL;
     if (a->magic != ANIM_MAGIC)
         return AVANIM_ERR_STATE;
+    if (a->failed)
+        return AVANIM_ERR_NONFINITE_OUTPUT;
     const avanim_model *m = a->model;
     if (!a->flushing) {
         uint64_t n_model = a->decimate ? (a->n_in + 2u) / 3u : a->n_in;
@@ -416,9 +468,16 @@ int avanim_animator_flush(avanim_animator *a, avanim_frame *frames, size_t max_f
         a->n_target = (n_model + per - 1u) / per;
         a->flushing = 1;
     }
+    unsigned char *out = (unsigned char *)frames;
     size_t got = 0;
-    while (a->next_out < a->n_target && got < max_frames)
-        got += (size_t)step_input_sample(a, 0.0f, frames + got);
+    while (a->next_out < a->n_target && got < max_frames) {
+        int r = step_input_sample(a, 0.0f, out + got * sizeof(avanim_frame));
+        if (r < 0) {
+            *n_frames = got;
+            return r;
+        }
+        got += (size_t)r;
+    }
     a->done = a->next_out >= a->n_target;
     *n_frames = got;
     return AVANIM_OK;

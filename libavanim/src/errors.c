@@ -13,6 +13,7 @@ const char *avanim_strerror(int err)
     case AVANIM_ERR_RATE: return "input sample rate is neither the model's rate nor three times it";
     case AVANIM_ERR_STATE: return "object is not initialised, or the stream was flushed (reset it)";
     case AVANIM_ERR_PLATFORM: return "this host is not little-endian with IEEE-754 floats";
+    case AVANIM_ERR_NONFINITE_OUTPUT: return "the model produced a NaN or infinite value (is the model file corrupt?); the frame was not written: reset the animator";
     case AVANIM_ERR_MODEL_TRUNCATED: return "model file is truncated";
     case AVANIM_ERR_MODEL_MAGIC: return "not an avanim model file (bad magic)";
     case AVANIM_ERR_MODEL_VERSION: return "model file format version is not supported";
@@ -28,6 +29,8 @@ const char *avanim_strerror(int err)
     case AVANIM_ERR_MODEL_TYPE: return "model uses an unknown weight type or activation";
     case AVANIM_ERR_MODEL_VALUE: return "a model parameter is non-finite or out of range";
     case AVANIM_ERR_MODEL_CONFIG: return "model front-end or window configuration is invalid";
+    case AVANIM_ERR_MODEL_SCALE: return "an int8 weight scale in the model is non-finite, zero, negative or too large";
+    case AVANIM_ERR_MODEL_NORM: return "the model's feature normalisation is non-finite or too large, or an inverse deviation is not positive";
     case AVANIM_ERR_PROTO_UNKNOWN: return "unknown protocol name or number";
     case AVANIM_ERR_PROTO_SOURCE: return "a map entry reads a control or AAM coefficient the frames do not carry";
     case AVANIM_ERR_PROTO_OUTPUT: return "a map entry drives an output the target lacks, or two entries drive one output";

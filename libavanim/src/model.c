@@ -61,10 +61,20 @@ static uint32_t crc_update(uint32_t crc, const uint8_t *p, size_t n)
     return crc;
 }
 
-static int all_finite(const float *v, size_t n)
+/* Largest magnitude a stored parameter may have. Trained weights, scales,
+ * normalisation and shapes are orders of magnitude below it; a file beyond
+ * it is corrupt, and the bound keeps the network's sums far from overflow. */
+#define PARAM_MAX 1.0e6f
+
+static int in_range(float v)
+{
+    return isfinite(v) && fabsf(v) <= PARAM_MAX;
+}
+
+static int all_in_range(const float *v, size_t n)
 {
     for (size_t i = 0; i < n; i++)
-        if (!isfinite(v[i]))
+        if (!in_range(v[i]))
             return 0;
     return 1;
 }
@@ -121,7 +131,7 @@ static int take_matrix(reader *r, av_matrix *m, uint32_t rows, uint32_t cols, ui
         m->w = take(r, n * 4u);
         if (!m->w)
             return r->err;
-        if (!all_finite((const float *)m->w, (size_t)n))
+        if (!all_in_range((const float *)m->w, (size_t)n))
             return AVANIM_ERR_MODEL_VALUE;
         return AVANIM_OK;
     }
@@ -130,8 +140,8 @@ static int take_matrix(reader *r, av_matrix *m, uint32_t rows, uint32_t cols, ui
     if (!m->w || !m->scale)
         return r->err;
     for (uint32_t i = 0; i < rows; i++)
-        if (!isfinite(m->scale[i]) || !(m->scale[i] > 0.0f))
-            return AVANIM_ERR_MODEL_VALUE;
+        if (!in_range(m->scale[i]) || !(m->scale[i] > 0.0f))
+            return AVANIM_ERR_MODEL_SCALE;
     return AVANIM_OK;
 }
 
@@ -142,7 +152,7 @@ static const float *take_floats(reader *r, uint32_t n, int *err)
         *err = r->err;
         return NULL;
     }
-    if (!all_finite(v, n)) {
+    if (!all_in_range(v, n)) {
         *err = AVANIM_ERR_MODEL_VALUE;
         return NULL;
     }
@@ -209,10 +219,13 @@ static int parse_norm(avanim_model *m, const section *s, const uint8_t *base)
     int err = AVANIM_OK;
     m->norm_mean = take_floats(&r, m->mfcc.n_ceps, &err);
     if (!m->norm_mean)
-        return err;
+        return err == AVANIM_ERR_MODEL_VALUE ? AVANIM_ERR_MODEL_NORM : err;
     m->norm_inv_std = take_floats(&r, m->mfcc.n_ceps, &err);
     if (!m->norm_inv_std)
-        return err;
+        return err == AVANIM_ERR_MODEL_VALUE ? AVANIM_ERR_MODEL_NORM : err;
+    for (uint32_t i = 0; i < m->mfcc.n_ceps; i++)
+        if (!(m->norm_inv_std[i] > 0.0f))
+            return AVANIM_ERR_MODEL_NORM;
     return finish(&r);
 }
 
@@ -290,7 +303,7 @@ static int parse_aams(avanim_model *m, const section *s, const uint8_t *base)
         c->lo = rdf32(p + 8);
         c->hi = rdf32(p + 12);
         if (c->p >= m->n_landmarks || c->q >= m->n_landmarks || c->p == c->q ||
-            !isfinite(c->lo) || !isfinite(c->hi) || !(c->hi > c->lo) ||
+            !in_range(c->lo) || !in_range(c->hi) || !(c->hi > c->lo) ||
             !isfinite(c->hi - c->lo))
             return AVANIM_ERR_MODEL_VALUE;
     }

@@ -178,6 +178,23 @@ static void tb_fix_crc(tb_blob *b)
     tb_u32(b, 12, ref_crc32(b->buf, b->size));
 }
 
+/* Offset in the file of the section `tag` of a built blob (0 if absent). */
+static inline uint32_t tb_section(const tb_blob *b, const char *tag)
+{
+    for (uint32_t i = 0; i < b->n_sec; i++)
+        if (memcmp(b->sec_tag[i], tag, 4) == 0)
+            return b->sec_off[i];
+    return 0;
+}
+
+/* Overwrite the f32 at `at` and recompute the CRC: a corrupt file that the
+ * checksum does not catch. */
+static inline void tb_patch_f32(tb_blob *b, uint32_t at, float v)
+{
+    tb_f32(b, at, v);
+    tb_fix_crc(b);
+}
+
 static void tb_build(tb_blob *b, const tb_spec *s)
 {
     memset(b, 0, sizeof *b);

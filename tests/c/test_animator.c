@@ -285,6 +285,123 @@ static void test_synthesis(void)
     CHECK_NEAR(f->controls[AVANIM_CONTROL_MOUTH_WIDTH], (sqrt(dx * dx + dy * dy) - 5.0) / 55.0, 1e-4);
 }
 
+/* Pushing nothing is a no-op whatever the frame array (issue 13). */
+static void test_empty_push(void)
+{
+    tb_spec s = tb_default();
+    CHECK_EQ_INT(load(&s), AVANIM_OK);
+    CHECK_EQ_INT(avanim_animator_init(anim_mem.b, avanim_animator_get_size(model()), model(), NULL),
+                 AVANIM_OK);
+    size_t used = 99, got = 99;
+    float x[1] = {0.0f};
+    int16_t x16[1] = {0};
+    CHECK_EQ_INT(avanim_animator_process_f32(anim(), x, 0, NULL, NULL, 0, &got), AVANIM_OK);
+    CHECK_EQ_INT(got, 0);
+    CHECK_EQ_INT(avanim_animator_process_s16(anim(), x16, 0, NULL, NULL, 0, &got), AVANIM_OK);
+    CHECK_EQ_INT(avanim_animator_process_f32(anim(), NULL, 0, NULL, NULL, 0, &got), AVANIM_OK);
+    CHECK_EQ_INT(avanim_animator_process_s16(anim(), NULL, 0, &used, NULL, 0, &got), AVANIM_OK);
+    CHECK_EQ_INT(used, 0);
+    CHECK_EQ_INT(avanim_animator_process_f32(anim(), x, 0, NULL, fa, 0, &got), AVANIM_OK);
+    /* a real push with no room and no n_consumed still cannot say how far it got */
+    CHECK_EQ_INT(avanim_animator_process_f32(anim(), x, 1, NULL, NULL, 0, &got),
+                 AVANIM_ERR_SMALL_BUFFER);
+    /* with n_consumed, max_frames = 0 is fine too: nothing consumed */
+    make_signal(sig, 4000, SR);
+    CHECK_EQ_INT(avanim_animator_process_f32(anim(), sig, 4000, &used, NULL, 0, &got), AVANIM_OK);
+    CHECK_EQ_INT(used, 0);
+    CHECK_EQ_INT(got, 0);
+}
+
+/* PCM and frame arrays at odd addresses: read and written bytewise, the same
+ * frames as from aligned arrays (UBSan aborts on a misaligned access). */
+#define MIS_N 8000
+static unsigned char mis_pcm[MIS_N * 4 + 8];
+static unsigned char mis_frames[200 * sizeof(avanim_frame) + 8];
+
+static void test_misaligned(void)
+{
+    tb_spec s = tb_default();
+    CHECK_EQ_INT(load(&s), AVANIM_OK);
+    const size_t need = avanim_animator_get_size(model());
+    CHECK_EQ_INT(avanim_animator_init(anim_mem.b, need, model(), NULL), AVANIM_OK);
+    make_signal(sig, MIS_N, SR);
+    for (uint32_t i = 0; i < MIS_N; i++) {
+        sig16[i] = (int16_t)lrintf(sig[i] * 32767.0f);
+        sig[i] = (float)sig16[i] / 32768.0f;
+    }
+    size_t want = run(anim(), sig, MIS_N, MIS_N, MAXF, fa);
+    CHECK(want > 0 && want < 200);
+
+    for (size_t off = 1; off < 4; off++) {
+        for (int s16 = 0; s16 < 2; s16++) {
+            unsigned char *pcm = mis_pcm + off;
+            if (s16)
+                memcpy(pcm, sig16, MIS_N * sizeof sig16[0]);
+            else
+                memcpy(pcm, sig, MIS_N * sizeof sig[0]);
+            memset(mis_frames, 0, sizeof mis_frames);
+            CHECK_EQ_INT(avanim_animator_reset(anim()), AVANIM_OK);
+            size_t used = 0, got = 0, more = 0, total = 0;
+            /* in two pushes, the second starting at an odd sample */
+            for (int half = 0; half < 2; half++) {
+                size_t at = half ? MIS_N / 2 + 1 : 0, len = half ? MIS_N - at : MIS_N / 2 + 1;
+                int err = s16 ? avanim_animator_process_s16(
+                                    anim(), (const int16_t *)(const void *)(pcm + 2 * at), len,
+                                    &used, (avanim_frame *)(void *)(mis_frames + off +
+                                                                    total * sizeof(avanim_frame)),
+                                    200 - total, &got)
+                              : avanim_animator_process_f32(
+                                    anim(), (const float *)(const void *)(pcm + 4 * at), len,
+                                    &used, (avanim_frame *)(void *)(mis_frames + off +
+                                                                    total * sizeof(avanim_frame)),
+                                    200 - total, &got);
+                CHECK_EQ_INT(err, AVANIM_OK);
+                CHECK_EQ_INT(used, len);
+                total += got;
+            }
+            CHECK_EQ_INT(avanim_animator_flush(anim(), (avanim_frame *)(void *)(mis_frames + off +
+                                                      total * sizeof(avanim_frame)),
+                                               200 - total, &more),
+                         AVANIM_OK);
+            total += more;
+            CHECK_EQ_INT(total, want);
+            CHECK(memcmp(mis_frames + off, fa, want * sizeof(avanim_frame)) == 0);
+        }
+    }
+}
+
+/* A corrupt model whose every parameter is in range can still make an
+ * infinite control (a control range of 1e-38): the frame is not written,
+ * the call says why, and the animator refuses until reset. */
+static void test_nonfinite_output(void)
+{
+    tb_spec s = tb_default();
+    tb_build(&blob, &s);
+    tb_patch_f32(&blob, tb_section(&blob, "AAMS") + 16u + 12u, 1e-38f); /* control 0: hi */
+    CHECK_EQ_INT(avanim_model_init(model(), sizeof model_mem.b, blob.buf, blob.size), AVANIM_OK);
+    CHECK_EQ_INT(avanim_animator_init(anim_mem.b, avanim_animator_get_size(model()), model(), NULL),
+                 AVANIM_OK);
+    make_signal(sig, NSIG, SR);
+    size_t used = 0, got = 99;
+    memset(fa, 0x5a, 4 * sizeof fa[0]);
+    static avanim_frame untouched[4];
+    memcpy(untouched, fa, sizeof untouched);
+    CHECK_EQ_INT(avanim_animator_process_f32(anim(), sig, NSIG, &used, fa, MAXF, &got),
+                 AVANIM_ERR_NONFINITE_OUTPUT);
+    CHECK_EQ_INT(got, 0);
+    CHECK(used > 0 && used < NSIG);
+    CHECK(memcmp(fa, untouched, sizeof untouched) == 0); /* nothing written */
+    CHECK_EQ_INT(avanim_animator_process_f32(anim(), sig, 100, &used, fa, MAXF, &got),
+                 AVANIM_ERR_NONFINITE_OUTPUT);
+    CHECK_EQ_INT(used, 0);
+    CHECK_EQ_INT(avanim_animator_flush(anim(), fa, MAXF, &got), AVANIM_ERR_NONFINITE_OUTPUT);
+    CHECK_EQ_INT(got, 0);
+    CHECK_EQ_INT(avanim_animator_reset(anim()), AVANIM_OK);
+    CHECK_EQ_INT(avanim_animator_process_f32(anim(), sig, 100, &used, fa, MAXF, &got), AVANIM_OK);
+    CHECK_EQ_INT(used, 100);
+    CHECK(strcmp(avanim_strerror(AVANIM_ERR_NONFINITE_OUTPUT), "unknown error") != 0);
+}
+
 int main(void)
 {
     test_errors();
@@ -295,5 +412,8 @@ int main(void)
     test_s16();
     test_schedules();
     test_synthesis();
+    test_empty_push();
+    test_misaligned();
+    test_nonfinite_output();
     return ctest_summary("test_animator");
 }

@@ -178,7 +178,7 @@ static void test_content_errors(void)
     s = tb_default();
     s.dtype = 1;
     s.zero_scale = 1;
-    CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_VALUE);
+    CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_SCALE);
 
     s = tb_default();
     s.bad_control = 1;
@@ -223,6 +223,52 @@ static void test_content_errors(void)
     CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_CONFIG);
 }
 
+/* Corrupt values under a valid CRC: each is refused with its own code. */
+static void test_corrupt_values(void)
+{
+    tb_spec s = tb_default();
+    const uint32_t C = s.n_ceps, inv = 4u * C; /* NORM: mean, then inv_std (48: aligned) */
+    const float bad_norm[] = {0.0f, -1.0f, 1e30f, NAN, INFINITY};
+    for (size_t k = 0; k < sizeof bad_norm / sizeof bad_norm[0]; k++) {
+        tb_build(&blob, &s);
+        tb_patch_f32(&blob, tb_section(&blob, "NORM") + inv + 3u * 4u, bad_norm[k]);
+        CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_NORM);
+    }
+    tb_build(&blob, &s);
+    tb_patch_f32(&blob, tb_section(&blob, "NORM") + 4u, 3e37f); /* a mean */
+    CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_NORM);
+    tb_build(&blob, &s);
+    tb_patch_f32(&blob, tb_section(&blob, "NORM") + 4u, -INFINITY);
+    CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_NORM);
+
+    /* int8 row scales: DNS1 is 7 x 10 int8 (70 bytes, 80 aligned) after its header */
+    s.dtype = s.l1_dtype = 1;
+    const float bad_scale[] = {0.0f, -0.5f, 1e30f, NAN, INFINITY};
+    for (size_t k = 0; k < sizeof bad_scale / sizeof bad_scale[0]; k++) {
+        tb_build(&blob, &s);
+        tb_patch_f32(&blob, tb_section(&blob, "DNS1") + 16u + 80u + 4u, bad_scale[k]);
+        CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_SCALE);
+    }
+
+    /* f32 weights, biases and the shape: finite but absurd */
+    s = tb_default();
+    tb_build(&blob, &s);
+    tb_patch_f32(&blob, tb_section(&blob, "L1FW") + 16u, 1e30f);
+    CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_VALUE);
+    tb_build(&blob, &s);
+    tb_patch_f32(&blob, tb_section(&blob, "AAMS") + 16u + 48u, 1e37f); /* mean shape x0 */
+    CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_VALUE);
+    tb_build(&blob, &s);
+    tb_patch_f32(&blob, tb_section(&blob, "AAMS") + 16u + 12u, 3e38f); /* control 0 hi */
+    CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_VALUE);
+    /* each new code has its own sentence */
+    CHECK(strcmp(avanim_strerror(AVANIM_ERR_MODEL_NORM), "unknown error") != 0);
+    CHECK(strcmp(avanim_strerror(AVANIM_ERR_MODEL_SCALE), "unknown error") != 0);
+    CHECK(strcmp(avanim_strerror(AVANIM_ERR_NONFINITE_OUTPUT), "unknown error") != 0);
+    CHECK(strcmp(avanim_strerror(AVANIM_ERR_MODEL_NORM),
+                 avanim_strerror(AVANIM_ERR_MODEL_SCALE)) != 0);
+}
+
 /* Hostile bytes: every truncation and every single-byte change (with the
  * CRC made to match, so the checks behind it are reached) must return an
  * error or a valid model, never crash. */
@@ -258,6 +304,7 @@ int main(void)
     test_arguments();
     test_container_errors();
     test_content_errors();
+    test_corrupt_values();
     test_no_crash();
     for (int e = 0; e >= -40; e--)
         CHECK(avanim_strerror(e) != NULL);
