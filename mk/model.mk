@@ -13,3 +13,10 @@ experiments: venv all                        ## the paper's experiments for the 
 
 model-card: venv all                         ## rewrite models/MODEL_CARD.md from the results so far
 	PYTHONPATH=training $(VPY) -m avanim_train.card
+
+.PHONY: eval
+EVAL_MODELS ?= $(wildcard models/default.avm models/large.avm)
+
+eval: python-install                         ## real-voice figures of the shipped models and the envelope follower, per group
+	PYTHONPATH=training OMP_NUM_THREADS=1 $(VPY) -m avanim_train.realeval --models $(EVAL_MODELS) \
+	    --json out/realvoice_test.json

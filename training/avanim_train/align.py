@@ -297,7 +297,8 @@ def repo_root() -> Path:
 
 def default_data_dir(corpus: str) -> Path:
     """``../shared/data/<corpus dir>`` relative to the repository root."""
-    name = {"grid": "grid-s1", "speechocean": "speechocean762"}[corpus]
+    name = {"grid": "grid-s1", "speechocean": "speechocean762", "commonvoice": "commonvoice-en",
+            "wakeword": "wakeword"}[corpus]
     return repo_root().parent / "shared" / "data" / name
 
 
@@ -386,6 +387,65 @@ def speechocean_utterances(root: Path | str) -> list[Utterance]:
                 continue
             audio = found
         utts.append(Utterance(utt, audio, [w.lower() for w in words.split()], speaker=utt2spk.get(utt)))
+    return utts
+
+
+_WORD_RE = re.compile(r"[a-z]+(?:'[a-z]+)*")
+
+
+def text_words(text: str) -> list[str]:
+    """Lowercase words of a prompt, punctuation dropped ("East." -> "east",
+    "don't" kept whole)."""
+    return _WORD_RE.findall(text.lower().replace("\u2019", "'"))
+
+
+def commonvoice_utterances(root: Path | str) -> list[Utterance]:
+    """Clips of ``commonvoice-en/`` (``metadata.tsv``: clip, speaker, gender,
+    age, accent, sentence; ``audio/<clip>.ogg``), or of an original Common
+    Voice release (``validated.tsv`` with ``path``, ``client_id``, ``sentence``
+    and ``clips/``)."""
+    import csv
+
+    root = Path(root)
+    utts: list[Utterance] = []
+    if (root / "metadata.tsv").exists():
+        with open(root / "metadata.tsv", encoding="utf-8", newline="") as f:
+            for row in csv.DictReader(f, delimiter="\t", quoting=csv.QUOTE_NONE):
+                audio = _find_audio(root / "audio", row["clip"])
+                words = text_words(row["sentence"])
+                if audio is not None and words:
+                    utts.append(Utterance(row["clip"], audio, words, speaker=row["speaker"]))
+    elif (root / "validated.tsv").exists():
+        with open(root / "validated.tsv", encoding="utf-8", newline="") as f:
+            for row in csv.DictReader(f, delimiter="\t", quoting=csv.QUOTE_NONE):
+                stem = Path(row["path"]).stem
+                audio = root / "clips" / row["path"]
+                words = text_words(row["sentence"])
+                if audio.exists() and words:
+                    utts.append(Utterance(stem, audio, words, speaker=row["client_id"]))
+    return utts
+
+
+#: The wake-word benchmark's phrases (folder name -> words as spoken).
+WAKEWORD_PHRASES: dict[str, list[str]] = {
+    "alexa": ["alexa"], "computer": ["computer"], "jarvis": ["jarvis"],
+    "smart_mirror": ["smart", "mirror"], "snowboy": ["snow", "boy"], "view_glass": ["view", "glass"],
+}
+
+
+def wakeword_utterances(root: Path | str) -> list[Utterance]:
+    """Clips of ``wakeword/audio/<phrase>/<n>.ogg`` (the benchmark's layout
+    with .flac or .wav works too); ids are ``<phrase>-<n>``, no speaker ids."""
+    root = Path(root)
+    base = root / "audio" if (root / "audio").is_dir() else root
+    utts: list[Utterance] = []
+    for phrase, words in WAKEWORD_PHRASES.items():
+        d = base / phrase
+        if not d.is_dir():
+            continue
+        for p in sorted(d.iterdir(), key=lambda q: (len(q.stem), q.stem)):
+            if p.suffix.lower() in (".ogg", ".flac", ".wav"):
+                utts.append(Utterance(f"{phrase}-{p.stem}", p, list(words)))
     return utts
 
 
@@ -778,7 +838,8 @@ def boundary_summary(errors: Sequence[float]) -> dict[str, float]:
 # Driver
 # --------------------------------------------------------------------------
 
-CORPUS_NAMES = {"grid": "grid-s1", "speechocean": "speechocean762"}
+CORPUS_NAMES = {"grid": "grid-s1", "speechocean": "speechocean762", "commonvoice": "commonvoice-en",
+                "wakeword": "wakeword"}
 
 
 def sidecar_paths(out: Path | str) -> dict[str, Path]:
@@ -804,6 +865,10 @@ def load_utterances(corpus: str, data: Path) -> tuple[list[Utterance], dict[str,
     if corpus == "speechocean":
         lex_path = find_speechocean_lexicon(data)
         return speechocean_utterances(data), (read_lexicon(lex_path) if lex_path else {})
+    if corpus == "commonvoice":
+        return commonvoice_utterances(data), {}
+    if corpus == "wakeword":
+        return wakeword_utterances(data), {}
     raise ValueError(f"unknown corpus {corpus!r}")
 
 

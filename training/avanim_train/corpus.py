@@ -250,6 +250,27 @@ def speechocean_speakers(data: Path = DATA_DIR / "speechocean762") -> dict[str, 
     return out
 
 
+def commonvoice_splits(data: Path = DATA_DIR / "commonvoice-en", val_fraction: float = 1 / 3) -> dict[str, Any]:
+    """Common Voice speakers -> validation or test (never training: 95 speakers
+    with one or two clips each are worth more as unheard voices). Seeded, and
+    stratified by accent so that both splits have native and accented voices."""
+    import csv
+
+    by_accent: dict[str, set[str]] = {}
+    with open(data / "metadata.tsv", encoding="utf-8", newline="") as f:
+        for row in csv.DictReader(f, delimiter="\t", quoting=csv.QUOTE_NONE):
+            by_accent.setdefault(row["accent"].strip() or "unknown", set()).add(row["speaker"])
+    val: list[str] = []
+    test: list[str] = []
+    for acc in sorted(by_accent):
+        order = _seeded_order(sorted(by_accent[acc]), "commonvoice-" + acc)
+        k = int(round(len(order) * val_fraction))
+        val += order[:k]
+        test += order[k:]
+    return {"val": sorted(val), "test": sorted(test), "train": [],
+            "note": "speakers; no training use; stratified by accent"}
+
+
 def make_splits(
     sentences_path: Path = S.default_sentences_path(),
     data: Path = DATA_DIR,
@@ -312,6 +333,8 @@ def make_splits(
         },
         "grid-s1": grid,
         "fsdd": {"train": [], "val": [], "test": sorted(fsdd_meta), "speakers": fsdd_meta},
+        **({"commonvoice-en": commonvoice_splits(data / "commonvoice-en")}
+           if (data / "commonvoice-en" / "metadata.tsv").exists() else {}),
     }
 
 
@@ -942,7 +965,37 @@ def real_entries(splits: Mapping[str, Any], limit: int | None, stats: dict[str, 
                 "n_frames": nf, "duration_s": round(n / SAMPLE_RATE, 4),
                 "align": {"path": relpath(apath), "key": u.utt_id}, "text": " ".join(u.words),
             })
+    out += wakeword_entries(limit, data)
     stats["real"] = {"seconds": round(time.time() - t0, 1), "frame_count_mismatches": mismatched}
+    return out
+
+
+def wakeword_entries(limit: int | None, data: Path = DATA_DIR) -> list[dict[str, Any]]:
+    """Training entries of the wake-word clips (50+ real speakers, many
+    microphones; committed alignment training/data/align_wakeword.tsv.gz).
+    The benchmark has no speaker ids, so all of it is training material: no
+    validation or test speaker comes from it."""
+    path = REPO / "training" / "data" / "align_wakeword.tsv.gz"
+    if not path.exists() or not (data / "wakeword").is_dir():
+        return []
+    al = A.load_alignment(path)
+    utts = [u for u in A.wakeword_utterances(data / "wakeword") if u.utt_id in al]
+    if limit is not None:
+        utts = utts[::max(1, len(utts) // limit)][:limit]
+    out = []
+    for u in utts:
+        info = sf.info(str(u.audio_path))
+        n = int(round(info.frames * SAMPLE_RATE / info.samplerate))
+        nf = A.n_frames_for(n)
+        if al[u.utt_id][-1][1] != nf:
+            continue
+        out.append({
+            "id": f"ww-{u.utt_id}", "source": "wakeword", "speaker": f"ww-{u.utt_id}", "voice": None,
+            "gender": "unknown", "age_group": "unknown", "age": None, "split": "train",
+            "audio": relpath(u.audio_path), "sample_rate": int(info.samplerate), "n_samples": n,
+            "n_frames": nf, "duration_s": round(n / SAMPLE_RATE, 4),
+            "align": {"path": relpath(path), "key": u.utt_id}, "text": " ".join(u.words),
+        })
     return out
 
 
@@ -1135,6 +1188,9 @@ def ensure_splits(force: bool = False) -> dict[str, Any]:
     if SPLITS_PATH.exists() and not force:
         splits = load_splits()
         if splits["sentences"]["sha1"] == _file_sha1(S.default_sentences_path()):
+            if "commonvoice-en" not in splits and (DATA_DIR / "commonvoice-en" / "metadata.tsv").exists():
+                splits["commonvoice-en"] = commonvoice_splits()
+                write_splits(splits)
             return splits
         log("sentences.txt changed since splits.json was written: regenerating the splits")
     splits = make_splits()

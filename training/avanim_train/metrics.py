@@ -36,6 +36,13 @@ __all__ = [
     "non_bilabial_mask",
     "evaluate",
     "evaluate_pooled",
+    "vowel_level",
+    "closure_hits",
+    "rest_hits",
+    "openness_track",
+    "real_voice",
+    "real_voice_pooled",
+    "envelope_follower",
 ]
 
 #: Inner-lip top middle and bottom middle in the 34-landmark layout of
@@ -239,3 +246,196 @@ def evaluate_pooled(
         top=top,
         bottom=bottom,
     )
+
+
+# ------------------------------------------------------------------------
+# Real-voice metrics (issue 10): what a viewer sees of the mouth, in the
+# utterance's own scale, from mouth_open per output frame and the phone
+# segments of a forced alignment (or hand labels). No reference face is
+# needed, so they apply to any real recording.
+# ------------------------------------------------------------------------
+
+#: Vowels whose peak opening sets the utterance's level L.
+OPEN_VOWELS: tuple[str, ...] = ("AA", "AE", "AO", "AW", "AY", "EH", "EY", "AH", "OY")
+
+#: Phone-only openness (0 = lips shut, 1 = a wide open vowel) for the
+#: correlation r. Hand-set from articulatory descriptions (jaw height and lip
+#: aperture of each phone class), never from a model or from our data.
+PHONE_OPENNESS: dict[str, float] = {
+    "SIL": 0.0, "P": 0.0, "B": 0.0, "M": 0.0,
+    "F": 0.15, "V": 0.15, "W": 0.2, "UW": 0.3, "UH": 0.4, "OW": 0.6, "OY": 0.65,
+    "IY": 0.3, "IH": 0.4, "EY": 0.6, "EH": 0.7, "AE": 0.9, "AH": 0.7, "AA": 1.0,
+    "AO": 0.8, "AW": 0.85, "AY": 0.9, "ER": 0.4,
+    "S": 0.2, "Z": 0.2, "SH": 0.25, "ZH": 0.25, "CH": 0.25, "JH": 0.25,
+    "TH": 0.3, "DH": 0.3, "T": 0.3, "D": 0.3, "N": 0.3, "L": 0.35, "R": 0.3, "Y": 0.3,
+    "K": 0.35, "G": 0.35, "NG": 0.35, "HH": 0.5,
+}
+
+#: Seconds: the window margin around a segment, the shortest bilabial and
+#: silence counted, the margin trimmed inside a silence.
+MARGIN_S = 0.015
+MIN_BILABIAL_S = 0.030
+MIN_SILENCE_S = 0.200
+SILENCE_TRIM_S = 0.050
+#: Thresholds, as fractions of L.
+CLOSED_FRACTION = 0.25
+REST_FRACTION = 0.2
+#: Grid (s) on which the track is read between its frames (linear).
+_GRID_S = 0.005
+
+SegmentsS = Sequence[tuple[float, float, str]]
+
+
+def segments_seconds(segments: Iterable[tuple[int, int, str]], frame_s: float = 0.01) -> list[tuple[float, float, str]]:
+    """Alignment segments in 10 ms frames -> ``(start_s, end_s, phone)``,
+    with runs of the same label merged (two adjacent ``SIL`` segments are
+    one pause)."""
+    out: list[tuple[float, float, str]] = []
+    for s, e, p in segments:
+        if out and out[-1][2] == p and p == SIL and abs(out[-1][1] - s * frame_s) < 1e-9:
+            out[-1] = (out[-1][0], e * frame_s, p)
+        else:
+            out.append((s * frame_s, e * frame_s, p))
+    return out
+
+
+def _track(times: Any, values: Any) -> tuple[np.ndarray, np.ndarray]:
+    t = np.asarray(times, dtype=np.float64).reshape(-1)
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    if t.shape != v.shape or t.size == 0:
+        raise ValueError(f"times and values must be the same non-empty length, got {t.size} and {v.size}")
+    if np.any(np.diff(t) <= 0):
+        raise ValueError("times must increase")
+    if not np.all(np.isfinite(v)):
+        raise ValueError("values must be finite")
+    return t, v
+
+
+def _window_values(t: np.ndarray, v: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """The track on [lo, hi]: its frames inside plus the linearly interpolated
+    values on a 5 ms grid and at both ends (held constant past the track)."""
+    grid = np.arange(lo, hi + 1e-12, _GRID_S)
+    grid = np.concatenate([grid, [hi], t[(t >= lo) & (t <= hi)]])
+    return np.interp(grid, t, v)
+
+
+def vowel_level(times: Any, mouth_open: Any, segments: SegmentsS) -> float:
+    """L: the median over the open-vowel segments of the maximum of mouth_open
+    in [start - 15 ms, end + 15 ms]; NaN when the utterance has no such vowel."""
+    t, v = _track(times, mouth_open)
+    peaks = [_window_values(t, v, s - MARGIN_S, e + MARGIN_S).max()
+             for s, e, p in segments if p in OPEN_VOWELS]
+    return float(np.median(peaks)) if peaks else float("nan")
+
+
+def closure_hits(times: Any, mouth_open: Any, segments: SegmentsS, level: float | None = None) -> list[bool]:
+    """For each /p b m/ segment of at least 30 ms: is the minimum of mouth_open
+    in [start - 15 ms, end + 15 ms] at most 0.25 L? An utterance whose level
+    is not positive (the mouth never opens) hits none."""
+    t, v = _track(times, mouth_open)
+    L = vowel_level(t, v, segments) if level is None else level
+    out = []
+    for s, e, p in segments:
+        if p in BILABIALS and e - s >= MIN_BILABIAL_S - 1e-9:
+            m = _window_values(t, v, s - MARGIN_S, e + MARGIN_S).min()
+            out.append(bool(L > 0 and m <= CLOSED_FRACTION * L))
+    return out
+
+
+def rest_hits(times: Any, mouth_open: Any, segments: SegmentsS, level: float | None = None) -> list[bool]:
+    """For each silence of at least 200 ms: is the median of mouth_open over
+    [start + 50 ms, end - 50 ms] at most 0.2 L? (Not positive L: none.)"""
+    t, v = _track(times, mouth_open)
+    L = vowel_level(t, v, segments) if level is None else level
+    out = []
+    for s, e, p in segments:
+        if p == SIL and e - s >= MIN_SILENCE_S - 1e-9:
+            # the interior on the grid, so that the median weighs time, not frames
+            grid = np.arange(s + SILENCE_TRIM_S, e - SILENCE_TRIM_S + 1e-12, _GRID_S)
+            med = float(np.median(np.interp(grid, t, v)))
+            out.append(bool(L > 0 and med <= REST_FRACTION * L))
+    return out
+
+
+def openness_track(segments: SegmentsS, times: Any, smooth_s: float = 0.03) -> np.ndarray:
+    """Phone-only openness at ``times``: :data:`PHONE_OPENNESS` on a 5 ms grid,
+    smoothed with a Gaussian of standard deviation ``smooth_s`` (coarticulation),
+    read at ``times``. Built from the phones alone."""
+    t = np.asarray(times, dtype=np.float64).reshape(-1)
+    end = max([e for _, e, _ in segments] + [float(t.max(initial=0.0))]) + 4 * smooth_s
+    grid = np.arange(0.0, end + _GRID_S, _GRID_S)
+    raw = np.zeros_like(grid)
+    for s, e, p in segments:
+        raw[(grid >= s) & (grid < e)] = PHONE_OPENNESS.get(p, 0.3)
+    if smooth_s > 0:
+        half = int(np.ceil(4 * smooth_s / _GRID_S))
+        k = np.exp(-0.5 * (np.arange(-half, half + 1) * _GRID_S / smooth_s) ** 2)
+        raw = np.convolve(np.pad(raw, half, mode="edge"), k / k.sum(), mode="valid")
+    return np.interp(t, grid, raw)
+
+
+def pearson(x: Any, y: Any) -> float:
+    """Pearson correlation; NaN when either is constant."""
+    x = np.asarray(x, np.float64).reshape(-1)
+    y = np.asarray(y, np.float64).reshape(-1)
+    if x.shape != y.shape or x.size < 2:
+        raise ValueError("pearson needs two equal-length arrays of at least 2 values")
+    xs, ys = x - x.mean(), y - y.mean()
+    den = np.sqrt((xs ** 2).sum() * (ys ** 2).sum())
+    return float((xs * ys).sum() / den) if den > 0 else float("nan")
+
+
+def real_voice(times: Any, mouth_open: Any, segments: SegmentsS) -> dict[str, Any]:
+    """All real-voice numbers of one utterance: ``level`` (L), ``closures``
+    and ``rests`` (one bool per counted segment), ``r`` (mouth_open against
+    :func:`openness_track`)."""
+    t, v = _track(times, mouth_open)
+    L = vowel_level(t, v, segments)
+    return {"level": L, "closures": closure_hits(t, v, segments, L), "rests": rest_hits(t, v, segments, L),
+            "r": pearson(v, openness_track(segments, t))}
+
+
+def real_voice_pooled(results: Iterable[dict[str, Any]]) -> dict[str, float | int]:
+    """Per-utterance :func:`real_voice` results -> the group's figures:
+    ``closure_hit`` and ``rest_closed`` are shares of all counted segments of
+    the group, ``r`` the mean over the utterances, with the counts. Utterances
+    without an open vowel (L undefined) are left out and counted."""
+    clo: list[bool] = []
+    rest: list[bool] = []
+    rs: list[float] = []
+    n = skipped = 0
+    for res in results:
+        if not np.isfinite(res["level"]):
+            skipped += 1
+            continue
+        n += 1
+        clo += res["closures"]
+        rest += res["rests"]
+        if np.isfinite(res["r"]):
+            rs.append(res["r"])
+    nan = float("nan")
+    return {"closure_hit": float(np.mean(clo)) if clo else nan, "n_bilabial": len(clo),
+            "rest_closed": float(np.mean(rest)) if rest else nan, "n_silence": len(rest),
+            "r": float(np.mean(rs)) if rs else nan, "n_utterances": n, "n_no_vowel": skipped}
+
+
+def envelope_follower(x: Any, sample_rate: int = 16000, hop_s: float = 0.01,
+                      attack: float = 0.6, release: float = 0.15) -> tuple[np.ndarray, np.ndarray]:
+    """The baseline every hobby jaw board implements: the RMS of each 10 ms
+    hop, followed with ``env += k (rms - env)``, k = ``attack`` when rising and
+    ``release`` when falling, divided by its 95th percentile. Returns
+    ``(times_s, mouth_open)`` with times at the hop centres."""
+    x = np.asarray(x, np.float64).reshape(-1)
+    hop = int(round(hop_s * sample_rate))
+    n = len(x) // hop
+    if n < 1:
+        raise ValueError("the signal is shorter than one hop")
+    rms = np.sqrt(np.mean(x[: n * hop].reshape(n, hop) ** 2, axis=1))
+    env = np.empty(n)
+    e = 0.0
+    for i, r in enumerate(rms):
+        e += (attack if r > e else release) * (r - e)
+        env[i] = e
+    p95 = float(np.percentile(env, 95))
+    out = env / p95 if p95 > 0 else env
+    return (np.arange(n) + 0.5) * hop / sample_rate, out

@@ -26,7 +26,7 @@ from . import metrics
 from .align import PHONES, load_alignment
 from .avm import Aam, Conf, Control, write_avm
 from .losses import PerceptualLoss
-from .stage_a import PhoneToAam, StageAConfig, make_sentences, phones_at, train_stage_a
+from .stage_a import ArticulatoryPrior, PhoneToAam, StageAConfig, make_sentences, phones_at, train_stage_a
 from .stage_c import TrainConfig, Utt, Windows, cepstra_for, norm_stats, output_times, predict, train
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -50,6 +50,11 @@ class PipelineConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
     augment_copies: int = 1
     seed: int = 0
+    #: Impose the articulatory prior (stage_a.ArticulatoryPrior) on stage B's targets.
+    prior: bool = True
+    #: Share of the TTS training utterances kept (seeded): real speech must
+    #: carry most of the weight.
+    tts_keep: float = 0.3
 
 
 # ------------------------------------------------------------------- the AAM
@@ -98,7 +103,78 @@ def load_face() -> FaceModel:
                    controls=list(avm_aam.controls), tracks=tracks,
                    mouth_coeffs=[int(j) for j in report["recommended_A"]["three_mode_set_0based"]])
     fm.controls[0] = _closure_calibrated(fm)
+    fm.controls[2] = _rest_calibrated(fm, 2)
     return fm
+
+
+def _s1_rest_frames(face: FaceModel, ids=None, edge_s: float = 0.1, min_pause_s: float = 0.3):
+    """AAM vectors of s1's clean frames well inside his long pauses (at least
+    ``min_pause_s``, ``edge_s`` away from speech), with their inner-lip distance."""
+    from .stage_a import video_frame_times
+
+    align = load_alignment(DATA / "align_grid_s1.tsv.gz")
+    c = face.controls[0]
+    vecs, dists = [], []
+    for sid, (a, valid) in face.tracks.items():
+        if sid not in align or (ids is not None and sid not in ids):
+            continue
+        t = video_frame_times(len(a))
+        keep = np.zeros(len(a), bool)
+        for s, e, p in metrics.segments_seconds(align[sid]):
+            if p == "SIL" and e - s >= min_pause_s:
+                keep |= (t >= s + edge_s) & (t <= e - edge_s)
+        keep &= valid
+        if keep.any():
+            lm = face.landmarks(a[keep].astype(np.float64)).reshape(int(keep.sum()), -1, 2)
+            vecs.append(a[keep].astype(np.float64))
+            dists.append(np.linalg.norm(lm[:, c.p] - lm[:, c.q], axis=1))
+    return np.concatenate(vecs), np.concatenate(dists)
+
+
+def _rest_calibrated(face: FaceModel, k: int) -> Control:
+    """Control ``k`` with lo at s1's rest pose (the median of its distance over
+    the shut frames inside his pauses), so that a servo wired to it idles at 0
+    (issue 10: jaw_open sat at 0.29-0.55 in silence with lo at the 2nd percentile)."""
+    vecs, d_mouth = _s1_rest_frames(face)
+    shut = d_mouth <= np.percentile(d_mouth, 50)
+    c = face.controls[k]
+    lm = face.landmarks(vecs[shut]).reshape(int(shut.sum()), -1, 2)
+    lo = float(np.median(np.linalg.norm(lm[:, c.p] - lm[:, c.q], axis=1)))
+    log.info("control %d calibration: lo %.3f px (was %.3f; s1 at rest, %d frames), hi %.3f px",
+             k, lo, c.lo, int(shut.sum()), c.hi)
+    return Control(p=c.p, q=c.q, lo=lo, hi=c.hi)
+
+
+def load_prior(face: FaceModel) -> ArticulatoryPrior:
+    """Stage B's articulatory prior (stage_a.ArticulatoryPrior) from s1's
+    training sentences: ``closed`` is the mean AAM vector of the tighter half
+    of his bilabial closures (the most closed frame of each /p b m/), ``rest``
+    that of the shut half of the frames inside his long pauses."""
+    from .stage_a import video_frame_times
+
+    train_ids = set(load_splits()["grid-s1"]["train"])
+    align = load_alignment(DATA / "align_grid_s1.tsv.gz")
+    c = face.controls[0]
+    closed, d_closed = [], []
+    for sid, (a, valid) in face.tracks.items():
+        if sid not in align or sid not in train_ids:
+            continue
+        lm = face.landmarks(a.astype(np.float64)).reshape(len(a), -1, 2)
+        d = np.linalg.norm(lm[:, c.p] - lm[:, c.q], axis=1)
+        ph = phones_at(align[sid], video_frame_times(len(a)))
+        bil = np.isin(ph, [PHONES.index(p) for p in ("P", "B", "M")]) & valid
+        for lo_i, hi_i in metrics.true_runs(bil):
+            j = lo_i + int(np.argmin(d[lo_i:hi_i]))
+            closed.append(a[j].astype(np.float64))
+            d_closed.append(d[j])
+    closed_a, d_closed_a = np.stack(closed), np.asarray(d_closed)
+    tight = d_closed_a <= np.median(d_closed_a)
+    rest_v, rest_d = _s1_rest_frames(face, train_ids)
+    shut = rest_d <= np.percentile(rest_d, 50)
+    prior = ArticulatoryPrior(closed=closed_a[tight].mean(0), rest=rest_v[shut].mean(0))
+    log.info("articulatory prior: closed pose from %d closures, rest pose from %d pause frames",
+             int(tight.sum()), int(shut.sum()))
+    return prior
 
 
 def _closure_calibrated(face: FaceModel) -> Control:
@@ -235,7 +311,8 @@ def _real_track(face: FaceModel, sid: str, times: np.ndarray):
 
 
 def build_utts(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam, entries: list[dict],
-               conditions: list[str], babble=None, tag: str = "") -> list[Utt]:
+               conditions: list[str], babble=None, tag: str = "",
+               prior: ArticulatoryPrior | None = None) -> list[Utt]:
     """Stage B for these corpus entries: synthetic AAM targets at the output
     frames from their phone alignments, plus features for each condition
     ("clean", "random" for a seeded random augmentation, or a named test
@@ -258,7 +335,10 @@ def build_utts(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam, entrie
         times = output_times(conf, len(x))
         if len(times) < 2:
             continue
-        synth = stage_a.predict_times(segs, times).astype(np.float32)
+        synth = stage_a.predict_times(segs, times)
+        if prior is not None:
+            synth = prior.apply(synth, segs, times)
+        synth = synth.astype(np.float32)
         phones = _phones_at_times(segs, times)
         real, real_valid = (_real_track(face, e.get("sentence_id") or e["id"], times)
                             if e["source"] == "grid-s1" else (None, None))
@@ -433,17 +513,33 @@ def corpus_sets(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
     entries = corpus.load_manifest()
     by = {k: [e for e in entries if e["split"] == k] for k in ("train", "val", "test")}
     babble = aug.babble_bank_from_manifest(by["train"], corpus.load_audio)
+    by["train"] = keep_real_majority(by["train"], cfg.tts_keep)
+    prior = load_prior(face) if cfg.prior else None
+    suffix = "" if prior is None else "-prior"
+    if cfg.tts_keep < 1:
+        suffix += f"-tts{cfg.tts_keep:g}"
     conds_train = ["clean"] + ["random"] * cfg.augment_copies
     sets = {
-        "train": build_utts(cfg, face, stage_a, by["train"], conds_train, babble, "train"),
-        "val": build_utts(cfg, face, stage_a, by["val"], ["clean"], babble, "val"),
+        "train": build_utts(cfg, face, stage_a, by["train"], conds_train, babble, "train" + suffix, prior),
+        "val": build_utts(cfg, face, stage_a, by["val"], ["clean"], babble, "val" + suffix, prior),
         "test": build_utts(cfg, face, stage_a, by["test"], list(test_conditions), babble,
-                           "test-" + "-".join(test_conditions)),
+                           "test-" + "-".join(test_conditions) + suffix, prior),
     }
     conf = model_conf(cfg, face.n_aam)
     for utts in sets.values():
         attach_real(face, utts, conf)
     return sets
+
+
+def keep_real_majority(entries: list[dict], tts_keep: float) -> list[dict]:
+    """The training entries with only a seeded share ``tts_keep`` of the TTS
+    utterances, so that real voices carry most of the weight."""
+    if tts_keep >= 1:
+        return entries
+    rng = np.random.default_rng(20261216)
+    tts = sorted((e for e in entries if str(e["source"]).startswith("tts")), key=lambda e: e["id"])
+    keep = {tts[i]["id"] for i in rng.permutation(len(tts))[: int(round(tts_keep * len(tts)))]}
+    return [e for e in entries if not str(e["source"]).startswith("tts") or e["id"] in keep]
 
 
 def attach_real(face: FaceModel, utts: list[Utt], conf: Conf) -> None:

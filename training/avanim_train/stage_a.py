@@ -226,3 +226,83 @@ def train_stage_a(cfg: StageAConfig, train: list[S1Sentence], val: list[S1Senten
     model.load_state_dict(best_state)
     hist["seconds"] = time.time() - t0
     return model, hist
+
+
+# ------------------------------------------------- the articulatory prior
+
+
+@dataclass
+class ArticulatoryPrior:
+    """What the lips of any speaker do whatever the context, imposed on stage
+    A's output (issue 10): they shut through every /p b m/, and in a pause
+    they come to the closed, neutral rest pose.
+
+    Stage A learns s1's lips from GRID's 51-word grammar; on general English
+    phone sequences it leaves about a third of the bilabials ajar. Instead of
+    hoping the network generalises, the targets of stage B are pulled towards
+    s1's own closed pose (``closed``: the mean AAM vector of the tightest
+    bilabial closures of s1's training sentences) over each bilabial segment
+    and towards his rest pose (``rest``: the mean AAM vector of the shut
+    frames inside long pauses) over each pause. The pull is a raised-cosine
+    weight: 1 inside a bilabial segment, falling to 0 over ``taper_s`` on
+    either side; for a pause, 0 at its edges, rising to 1 over ``ramp_s``
+    (the lips take time to settle) and only for pauses of at least
+    ``min_pause_s``. Both poses are real s1 frames, so the result stays on
+    his face.
+    """
+
+    closed: np.ndarray
+    rest: np.ndarray
+    taper_s: float = 0.04
+    ramp_s: float = 0.06
+    min_pause_s: float = 0.15
+
+    @staticmethod
+    def _cosine(x: np.ndarray) -> np.ndarray:
+        """0 at x <= 0, 1 at x >= 1, raised cosine between."""
+        return 0.5 - 0.5 * np.cos(np.pi * np.clip(x, 0.0, 1.0))
+
+    def weights(self, segments: list[Segment], times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(closure weight, rest weight) at each time."""
+        t = np.asarray(times_s, np.float64)
+        w_c = np.zeros_like(t)
+        w_r = np.zeros_like(t)
+        merged: list[tuple[float, float, str]] = []
+        for s, e, p in segments:
+            if merged and p == merged[-1][2] == "SIL" and abs(merged[-1][1] - s / 100.0) < 1e-9:
+                merged[-1] = (merged[-1][0], e / 100.0, p)
+            else:
+                merged.append((s / 100.0, e / 100.0, p))
+        end = merged[-1][1] if merged else 0.0
+        for s, e, p in merged:
+            if p in ("P", "B", "M"):
+                inside = (t >= s) & (t <= e)
+                dist = np.where(t < s, s - t, t - e)
+                w = np.where(inside, 1.0, 1.0 - self._cosine(dist / self.taper_s))
+                w_c = np.maximum(w_c, w)
+            elif p == "SIL" and e - s >= self.min_pause_s - 1e-9:
+                # an utterance's own edges are not transitions: the lips are at rest there
+                left = np.ones_like(t) if s <= 1e-9 else self._cosine((t - s) / self.ramp_s)
+                right = np.ones_like(t) if e >= end - 1e-9 else self._cosine((e - t) / self.ramp_s)
+                inside = (t >= s) & (t <= e)
+                ramp = np.minimum(left, right)
+                w_r = np.maximum(w_r, np.where(inside, ramp, 0.0))
+        return w_c, w_r
+
+    def apply(self, aam: np.ndarray, segments: list[Segment], times_s: np.ndarray) -> np.ndarray:
+        """Stage A's AAM trajectory at ``times_s`` with the prior imposed."""
+        w_c, w_r = self.weights(segments, times_s)
+        a = np.asarray(aam, np.float64)
+        a = a + w_c[:, None] * (self.closed[None, :] - a)
+        a = a + w_r[:, None] * (self.rest[None, :] - a)
+        return a.astype(np.asarray(aam).dtype)
+
+    def save(self, path) -> None:
+        np.savez(path, closed=self.closed, rest=self.rest,
+                 params=np.array([self.taper_s, self.ramp_s, self.min_pause_s]))
+
+    @classmethod
+    def load(cls, path) -> "ArticulatoryPrior":
+        z = np.load(path)
+        taper, ramp, min_pause = (float(v) for v in z["params"])
+        return cls(z["closed"], z["rest"], taper, ramp, min_pause)

@@ -1,0 +1,320 @@
+"""Real voices (issue 10): does the mouth shut on /p b m/ and in pauses, and
+open on vowels, for speakers nobody trained or tuned on?
+
+    python -m avanim_train.realeval                      # shipped models + envelope, test speakers
+    python -m avanim_train.realeval --split val          # the validation speakers (for choosing)
+    python -m avanim_train.realeval --ceiling            # + stage A targets (needs training/work)
+    python -m avanim_train.realeval --json out.json      # the numbers as JSON (the card reads them)
+
+The material is real speech with phone alignments (pocketsphinx forced
+alignment of the given words; training/data/align_*.tsv.gz):
+
+- speechocean762: the test (or validation) speakers of training/data/splits.json
+  (children and adults, women and men, first language Mandarin);
+- Common Voice: the test (or validation) speakers of splits.json's
+  ``commonvoice-en`` section (US, UK, Irish, Australian, New Zealand and
+  Indian accents, women and men).
+
+Each utterance is scored clean and under the babble of six other talkers at
+10 dB SNR (the talkers: librispeech-sample readers, none of whom is in any
+split). The systems: each ``.avm`` through the C core (the ``avanim``
+package, exact schedule, as shipped), the RMS envelope follower of hobby jaw
+boards (:func:`metrics.envelope_follower`) and, with ``--ceiling``, stage A's
+targets from the same phones (what a perfect audio model would reproduce),
+with and without the articulatory prior. Figures are those of
+:mod:`avanim_train.metrics` (``real_voice``), pooled per group.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from . import metrics
+from .align import load_alignment
+
+ROOT = Path(__file__).resolve().parents[2]
+DATA = ROOT / "training" / "data"
+SHARED = ROOT.parent / "shared" / "data"
+
+#: Common Voice accents counted as native English.
+NATIVE_ACCENTS = {"us", "england", "canada", "australia", "newzealand", "ireland", "scotland", "wales",
+                  "southatlandtic"}
+CHILD_MAX_AGE = 12
+CONDITIONS = ("clean", "babble_10")
+#: Groups in print order: (name, predicate on the utterance's tags).
+GROUPS: tuple[tuple[str, Callable[["EvalUtt"], bool]], ...] = (
+    ("children", lambda u: u.age_group == "child" and u.condition == "clean"),
+    ("adult women", lambda u: u.age_group == "adult" and u.gender == "f" and u.condition == "clean"),
+    ("adult men", lambda u: u.age_group == "adult" and u.gender == "m" and u.condition == "clean"),
+    ("native", lambda u: u.english == "native" and u.condition == "clean"),
+    ("accented", lambda u: u.english == "accented" and u.condition == "clean"),
+    ("all clean", lambda u: u.condition == "clean"),
+    ("babble 10 dB", lambda u: u.condition == "babble_10"),
+)
+
+
+@dataclass
+class EvalUtt:
+    id: str
+    source: str
+    speaker: str
+    audio: Path
+    segments: list            # 10 ms alignment segments
+    gender: str               # "f", "m" or "unknown"
+    age_group: str            # "child", "adult" or "unknown"
+    english: str              # "native", "accented" or "unknown"
+    condition: str = "clean"
+    cache: dict = field(default_factory=dict)
+
+
+def _splits() -> dict:
+    return json.loads((DATA / "splits.json").read_text())
+
+
+def speechocean_set(split: str) -> list[EvalUtt]:
+    from .align import read_kaldi_map, speechocean_utterances
+
+    root = SHARED / "speechocean762"
+    sp = _splits()["speechocean762"]
+    speakers = set(sp[split]) if isinstance(sp.get(split), list) else {
+        k for k, v in sp["speakers"].items() if v.get("split") == split}
+    al = load_alignment(DATA / "align_speechocean762.tsv.gz")
+    gender = read_kaldi_map(root / "spk2gender")
+    age = read_kaldi_map(root / "spk2age")
+    out = []
+    for u in speechocean_utterances(root):
+        if u.speaker not in speakers or u.utt_id not in al:
+            continue
+        a = int(age.get(u.speaker, "0") or 0)
+        out.append(EvalUtt(f"so762-{u.utt_id}", "speechocean762", f"so762-{u.speaker}", u.audio_path,
+                           al[u.utt_id], gender.get(u.speaker, "unknown").lower()[:1] or "unknown",
+                           "child" if 0 < a <= CHILD_MAX_AGE else ("adult" if a else "unknown"), "accented"))
+    return out
+
+
+def commonvoice_set(split: str) -> list[EvalUtt]:
+    import csv
+
+    root = SHARED / "commonvoice-en"
+    path = DATA / "align_commonvoice.tsv.gz"
+    if not path.exists():
+        return []
+    al = load_alignment(path)
+    speakers = set(_splits()["commonvoice-en"][split])
+    out = []
+    with open(root / "metadata.tsv", encoding="utf-8", newline="") as f:
+        for row in csv.DictReader(f, delimiter="\t", quoting=csv.QUOTE_NONE):
+            if row["speaker"] not in speakers or row["clip"] not in al:
+                continue
+            acc = row["accent"].strip()
+            english = "unknown" if not acc else ("native" if acc in NATIVE_ACCENTS else "accented")
+            g = {"female": "f", "male": "m"}.get(row["gender"].strip(), "unknown")
+            age = "adult" if row["age"].strip() and row["age"].strip() != "teens" else "unknown"
+            out.append(EvalUtt(f"cv-{row['clip']}", "commonvoice-en", row["speaker"],
+                               root / "audio" / f"{row['clip']}.ogg", al[row["clip"]], g, age, english))
+    return out
+
+
+def eval_set(split: str = "test", conditions: tuple[str, ...] = CONDITIONS) -> list[EvalUtt]:
+    base = speechocean_set(split) + commonvoice_set(split)
+    return [EvalUtt(**{**u.__dict__, "condition": c, "cache": {}}) for c in conditions for u in base]
+
+
+def babble_bank():
+    """Babble talkers: the librispeech-sample readers (in no split)."""
+    from .augment import BabbleBank
+    from .corpus import resample
+
+    import soundfile as sf
+
+    files = sorted((SHARED / "librispeech-sample" / "audio").glob("*.ogg"))
+    sig, spk = [], []
+    for p in files[::4]:
+        x, sr = sf.read(p, dtype="float64", always_2d=True)
+        sig.append(resample(x.mean(axis=1), sr))
+        spk.append("libri-" + p.stem.split("-")[0])
+    return BabbleBank(sig, spk)
+
+
+def load_signal(u: EvalUtt, bank=None) -> np.ndarray:
+    from . import augment
+    from .corpus import resample
+
+    import soundfile as sf
+
+    x, sr = sf.read(u.audio, dtype="float64", always_2d=True)
+    x = resample(x.mean(axis=1), sr)
+    if u.condition != "clean":
+        x, _ = augment.apply_test_condition(x, u.id, u.condition, babble=bank, speaker=u.speaker)
+    return np.asarray(x, np.float64)
+
+
+# ------------------------------------------------------------------ systems
+
+
+def avm_system(path: Path) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """mouth_open of a model through the C core (the package), exact schedule."""
+    import avanim
+
+    anim = avanim.Animator(str(path))
+
+    def run(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        anim.reset()
+        fr = anim.animate(x.astype(np.float32), 16000)
+        return fr.time_s, fr.mouth_open.astype(np.float64)
+    return run
+
+
+def envelope_system(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return metrics.envelope_follower(x, 16000)
+
+
+def stage_a_system(prior: bool) -> Callable[[EvalUtt], tuple[np.ndarray, np.ndarray]]:
+    """Stage A's targets (with or without the articulatory prior) from the
+    utterance's phones, at 33.3 frames/s: the ceiling of an audio model."""
+    from . import reference
+    from .pipeline import WORK, load_face, load_prior
+    from .stage_a import PhoneToAam
+
+    face = load_face()
+    model = PhoneToAam.load(str(WORK / "models" / "stage_a.pt"))
+    pri = load_prior(face) if prior else None
+    aam = face.avm_aam()
+
+    def run(u: EvalUtt) -> tuple[np.ndarray, np.ndarray]:
+        end = u.segments[-1][1] / 100.0
+        t = np.arange(0.0, end, 0.03)
+        a = model.predict_times(u.segments, t)
+        if pri is not None:
+            a = pri.apply(a, u.segments, t)
+        _, ctl = reference.synthesize(aam, a.astype(np.float64))
+        return t, ctl[:, 0]
+    return run
+
+
+def score(utts: list[EvalUtt], run_audio=None, run_phones=None, bank=None, desc: str = "") -> dict[str, dict]:
+    from tqdm import tqdm
+
+    per: list[tuple[EvalUtt, dict]] = []
+    for u in tqdm(utts, desc=desc, mininterval=5.0, file=sys.stderr, leave=False):
+        if run_phones is not None:
+            if u.condition != "clean":
+                continue
+            t, v = run_phones(u)
+        else:
+            t, v = run_audio(load_signal(u, bank))
+        per.append((u, metrics.real_voice(t, v, metrics.segments_seconds(u.segments))))
+    return {name: metrics.real_voice_pooled(r for u, r in per if pred(u)) for name, pred in GROUPS}
+
+
+def _fmt(v: float) -> str:
+    return "  -  " if not np.isfinite(v) else f"{v:5.2f}"
+
+
+def report(results: dict[str, dict[str, dict]]) -> str:
+    lines = [f"{'system':<24} {'group':<14} {'closure':>7} {'rest':>6} {'r':>6} {'n_bil':>6} {'n_sil':>6} {'utts':>5}"]
+    for system, groups in results.items():
+        for g, m in groups.items():
+            if m["n_utterances"] == 0:
+                continue
+            lines.append(f"{system:<24} {g:<14} {_fmt(m['closure_hit']):>7} {_fmt(m['rest_closed']):>6} "
+                         f"{_fmt(m['r']):>6} {m['n_bilabial']:>6} {m['n_silence']:>6} {m['n_utterances']:>5}")
+    return "\n".join(lines)
+
+
+def figure(utts: list[EvalUtt], systems: dict[str, Callable], out: Path, bank=None) -> Path:
+    """mouth_open of each system against the phone labels for four held-out
+    utterances, one per group (child, adult woman, adult man, native): the
+    first utterance of each group, by id, with at least two bilabials."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    picks = []
+    for name, pred in (("child", lambda u: u.age_group == "child"),
+                       ("adult woman", lambda u: u.age_group == "adult" and u.gender == "f" and u.source != "commonvoice-en"),
+                       ("adult man", lambda u: u.age_group == "adult" and u.gender == "m" and u.source != "commonvoice-en"),
+                       ("native English", lambda u: u.english == "native")):
+        cands = sorted((u for u in utts if u.condition == "clean" and pred(u)
+                        and sum(p in metrics.BILABIALS for _, _, p in u.segments) >= 2), key=lambda u: u.id)
+        if cands:
+            picks.append((name, cands[0]))
+    fig, axes = plt.subplots(len(picks), 1, figsize=(12, 2.6 * len(picks)), squeeze=False)
+    colours = ["0.55", "tab:blue", "tab:green", "tab:red", "tab:purple"]
+    for ax, (name, u) in zip(axes[:, 0], picks):
+        x = load_signal(u, bank)
+        segs = metrics.segments_seconds(u.segments)
+        for (sys_name, run), col in zip(systems.items(), colours):
+            t, v = run(x)
+            L = metrics.vowel_level(t, v, segs)
+            ax.plot(t, v / L if L > 0 else v, color=col, lw=1.4, label=f"{sys_name} (/ L)")
+        for s, e, p in segs:
+            if p in metrics.BILABIALS:
+                ax.axvspan(s, e, color="gold", alpha=0.35, lw=0)
+            elif p == "SIL":
+                ax.axvspan(s, e, color="0.9", lw=0)
+            ax.text((s + e) / 2, 1.55, p if p != "SIL" else "", ha="center", va="top", fontsize=6.5)
+        ax.axhline(metrics.CLOSED_FRACTION, color="k", lw=0.6, ls=":")
+        ax.set_ylim(-0.05, 1.6)
+        ax.set_xlim(0, segs[-1][1])
+        ax.set_ylabel("mouth_open / L")
+        ax.set_title(f"{name}: {u.id} (held out); gold = /p b m/, grey = pause, dotted = 0.25 L", fontsize=9)
+    axes[0, 0].legend(loc="upper right", fontsize=7, ncol=len(systems))
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m avanim_train.realeval", description=__doc__.split("\n")[0])
+    ap.add_argument("--split", choices=("test", "val"), default="test")
+    ap.add_argument("--models", nargs="*", type=Path,
+                    default=[p for p in (ROOT / "models" / "default.avm", ROOT / "models" / "large.avm") if p.exists()])
+    ap.add_argument("--ceiling", action="store_true", help="also stage A's targets (needs training/work/models/stage_a.pt)")
+    ap.add_argument("--no-envelope", action="store_true")
+    ap.add_argument("--limit", type=int, default=None, help="at most N utterances per condition (quick look)")
+    ap.add_argument("--json", type=Path, default=None, help="write the figures here")
+    ap.add_argument("--figure", type=Path, default=None,
+                    help="plot mouth_open against the phones of four held-out utterances (PNG)")
+    args = ap.parse_args(argv)
+    utts = eval_set(args.split)
+    if args.limit:
+        utts = [u for c in CONDITIONS for u in [v for v in utts if v.condition == c][:args.limit]]
+    if not utts:
+        print("realeval: no utterances (are ../shared/data and training/data/splits.json there?)", file=sys.stderr)
+        return 1
+    bank = babble_bank()
+    results: dict[str, dict[str, dict]] = {}
+    if not args.no_envelope:
+        results["envelope follower"] = score(utts, envelope_system, bank=bank, desc="envelope")
+    for m in args.models:
+        results[m.name] = score(utts, avm_system(m), bank=bank, desc=m.name)
+    if args.ceiling:
+        results["stage A"] = score(utts, run_phones=stage_a_system(False), desc="stage A")
+        results["stage A + prior"] = score(utts, run_phones=stage_a_system(True), desc="stage A + prior")
+    if args.figure:
+        systems = {"envelope": envelope_system, **{m.stem: avm_system(m) for m in args.models}}
+        print(f"wrote {figure(utts, systems, args.figure, bank)}")
+    n_clean = sum(u.condition == "clean" for u in utts)
+    print(f"real voices, {args.split} speakers: {n_clean} utterances "
+          f"({len({u.speaker for u in utts})} speakers), clean and babble at 10 dB")
+    print(report(results))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"split": args.split, "n_utterances": n_clean, "results": results},
+                                        indent=1, default=float) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
