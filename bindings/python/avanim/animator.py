@@ -11,7 +11,9 @@ onnxruntime instead (:mod:`avanim.onnx_backend`).
 
 from __future__ import annotations
 
+import numbers
 import os
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +37,25 @@ Schedule = Literal["streaming", "exact"]
 #: Default block read from a file at a time, in seconds of audio.
 FILE_BLOCK_S = 4.0
 
+#: Input rates process() takes (Hz): what the resampler is made for.
+MIN_RATE, MAX_RATE = 8000, 192000
+
+#: Most channels a (n, channels) array may have; more means channels-first.
+MAX_CHANNELS = 8
+
+
+def check_rate(sample_rate: object) -> int:
+    """``sample_rate`` as an int, or a ValueError naming the range: an integer
+    (not a bool, not a float or a string) from MIN_RATE to MAX_RATE Hz."""
+    ok = isinstance(sample_rate, numbers.Integral) and not isinstance(sample_rate, (bool, np.bool_))
+    if ok and MIN_RATE <= int(sample_rate) <= MAX_RATE:
+        return int(sample_rate)
+    hint = ""
+    if ok and 0 < int(sample_rate) < MIN_RATE // 1000 * 1000 and int(sample_rate) * 1000 <= MAX_RATE:
+        hint = f" (in Hz: {int(sample_rate) * 1000} for {int(sample_rate)} kHz)"
+    raise ValueError(f"sample_rate must be an integer number of Hz from {MIN_RATE} to {MAX_RATE}, "
+                     f"not {sample_rate!r}{hint}")
+
 
 @dataclass(frozen=True)
 class Chunk:
@@ -53,6 +74,11 @@ def _to_mono(samples: np.ndarray) -> np.ndarray:
         return x
     if x.ndim != 2:
         raise ValueError(f"samples must be (n,) or (n, channels), got shape {x.shape}")
+    n, channels = x.shape
+    if channels > MAX_CHANNELS or (channels > n and channels > 1):
+        raise ValueError(
+            f"samples of shape {x.shape} look channels-first: the expected layout is (n, channels), "
+            f"one row per sample and at most {MAX_CHANNELS} channels (pass samples.T)")
     if x.shape[1] == 1:
         return x[:, 0]
     pcm = _as_pcm(x)
@@ -95,8 +121,17 @@ class Animator:
     export ``<model>.onnx``, or ``onnx_model=PATH``).
 
     ``process(samples, sample_rate)`` takes any number of samples; the
-    first call after construction or :meth:`reset` fixes the input rate.
+    first call after construction or :meth:`reset` fixes the input rate
+    (an integer from 8000 to 192000 Hz).
     :meth:`flush` ends the stream; :meth:`reset` starts a new one.
+
+    Threads: every method holds the animator's lock, so one Animator may be
+    called from several threads; each call (``animate``, ``animate_file``,
+    ``process``, ``flush``...) is atomic, but the stream is one: pushes from
+    two threads interleave in one signal. Iterating :meth:`stream_file` owns
+    the stream until the iteration ends: another thread's call raises
+    RuntimeError meanwhile. For independent streams use one Animator per
+    thread (they may share one :class:`Model`).
     """
 
     def __init__(self, model: ModelSource = None, schedule: Schedule | None = None,
@@ -142,6 +177,8 @@ class Animator:
         self._resampler: StreamResampler | None = None
         self._flushed = False
         self._closed = False
+        self._lock = threading.RLock()      # held by every call into the engine
+        self._stream_owner: int | None = None  # thread iterating stream_file
 
     # ------------------------------------------------------------ properties
 
@@ -176,8 +213,7 @@ class Animator:
     # ------------------------------------------------------------ streaming
 
     def _start(self, rate: int) -> None:
-        if rate <= 0:
-            raise ValueError(f"sample_rate must be positive, got {rate}")
+        rate = check_rate(rate)
         sr = self.sample_rate
         native = (sr, 3 * sr) if self.backend == "c" else (sr,)
         self._engine_rate = rate if rate in native else sr
@@ -210,15 +246,23 @@ class Animator:
     def _check_open(self) -> None:
         if self._closed:
             raise ValueError("the animator is closed")
+        owner = self._stream_owner
+        if owner is not None and owner != threading.get_ident():
+            raise RuntimeError("this Animator is streaming a file (stream_file) in another thread: "
+                               "use one Animator per thread")
 
     def process(self, samples: np.ndarray, sample_rate: int | None = None) -> Frames:
         """Push samples: (n,) or (n, channels), float in [-1, 1] or int16, at
         ``sample_rate`` (default the model's). Returns the frames completed."""
+        with self._lock:
+            return self._process(samples, sample_rate)
+
+    def _process(self, samples: np.ndarray, sample_rate: int | None) -> Frames:
         self._check_open()
         if self._flushed:
             code = int(lib.AVANIM_ERR_STATE)
             raise AvanimError(code, f"process after flush: {_core.strerror(code)}")
-        rate = int(sample_rate) if sample_rate is not None else (self._rate or self.sample_rate)
+        rate = check_rate(sample_rate) if sample_rate is not None else (self._rate or self.sample_rate)
         if self._rate is None:
             self._start(rate)
         elif rate != self._rate:
@@ -236,6 +280,10 @@ class Animator:
     def flush(self) -> Frames:
         """End of stream: the frames still waiting for look-ahead, up to the
         one whose time is the last sample pushed. Then reset() before reuse."""
+        with self._lock:
+            return self._flush()
+
+    def _flush(self) -> Frames:
         self._check_open()
         if self._rate is None or self._flushed:
             self._flushed = True
@@ -254,16 +302,18 @@ class Animator:
 
     def reset(self) -> None:
         """Forget the stream: the next process() starts a new one (at any rate)."""
-        self._check_open()
-        self._rate = None
-        self._resampler = None
-        self._flushed = False
+        with self._lock:
+            self._check_open()
+            self._rate = None
+            self._resampler = None
+            self._flushed = False
 
     def close(self) -> None:
         """Release the C state (the object is unusable afterwards)."""
-        self._c.clear()
-        self._onnx = None
-        self._closed = True
+        with self._lock:
+            self._c.clear()
+            self._onnx = None
+            self._closed = True
 
     def __enter__(self) -> "Animator":
         return self
@@ -274,32 +324,42 @@ class Animator:
     # ------------------------------------------------------------ whole signals
 
     def animate(self, samples: np.ndarray, sample_rate: int | None = None) -> Frames:
-        """A whole signal: reset, process, flush."""
-        self.reset()
-        head = self.process(samples, sample_rate)
-        tail = self.flush()
-        return Frames.concatenate([head, tail], self.n_aam, self.n_landmarks)
+        """A whole signal: reset, process, flush (atomic: other threads wait)."""
+        with self._lock:
+            self.reset()
+            head = self.process(samples, sample_rate)
+            tail = self.flush()
+            return Frames.concatenate([head, tail], self.n_aam, self.n_landmarks)
 
     def stream_file(self, path: str | os.PathLike, block_s: float = FILE_BLOCK_S) -> Iterator[Chunk]:
         """Read a sound file (WAV, FLAC, OGG... through soundfile) block by
         block, downmixed to mono, and yield each block with its frames; the
         last chunk (empty audio) carries the frames of the flush. Memory
-        stays bounded whatever the length of the file."""
+        stays bounded whatever the length of the file. While it runs, the
+        stream belongs to the iterating thread (others get RuntimeError)."""
         with AudioReader(path) as reader:
-            self.reset()
-            at = 0.0
-            for block in reader.blocks(max(1, int(block_s * reader.sample_rate))):
-                if not np.isfinite(block).all():
-                    bad = int(np.flatnonzero(~np.isfinite(block))[0])
-                    raise _nonfinite(f"{reader.path}: sample at {at + bad / reader.sample_rate:.3f} s")
-                yield Chunk(block, reader.sample_rate, self.process(block, reader.sample_rate))
-                at += len(block) / reader.sample_rate
-            yield Chunk(np.zeros(0, np.float32), reader.sample_rate, self.flush())
+            with self._lock:
+                self._check_open()
+                self.reset()
+                self._stream_owner = threading.get_ident()
+            try:
+                at = 0.0
+                for block in reader.blocks(max(1, int(block_s * reader.sample_rate))):
+                    if not np.isfinite(block).all():
+                        bad = int(np.flatnonzero(~np.isfinite(block))[0])
+                        raise _nonfinite(f"{reader.path}: sample at {at + bad / reader.sample_rate:.3f} s")
+                    yield Chunk(block, reader.sample_rate, self.process(block, reader.sample_rate))
+                    at += len(block) / reader.sample_rate
+                yield Chunk(np.zeros(0, np.float32), reader.sample_rate, self.flush())
+            finally:
+                self._stream_owner = None
 
     def animate_file(self, path: str | os.PathLike, block_s: float = FILE_BLOCK_S) -> Frames:
-        """All frames of a sound file (streamed in blocks of ``block_s`` s)."""
-        return Frames.concatenate([c.frames for c in self.stream_file(path, block_s)],
-                                  self.n_aam, self.n_landmarks)
+        """All frames of a sound file (streamed in blocks of ``block_s`` s;
+        atomic: other threads wait)."""
+        with self._lock:
+            return Frames.concatenate([c.frames for c in self.stream_file(path, block_s)],
+                                      self.n_aam, self.n_landmarks)
 
 
 def animate_file(path: str | os.PathLike, model: ModelSource = None, schedule: Schedule | None = None,

@@ -11,6 +11,7 @@ feature normalisation ``NORM``, the shape model ``AAMS`` and ``META``
 from __future__ import annotations
 
 import os
+import stat
 import struct
 from dataclasses import dataclass
 from importlib import resources
@@ -19,8 +20,8 @@ from typing import Any, Union
 
 import numpy as np
 
-from ._core import CModel
-from .errors import ModelNotFoundError
+from ._core import CModel, lib, strerror
+from .errors import AvanimError, ModelNotFoundError
 
 __all__ = ["Model", "ModelSections", "Control", "load_model", "default_model_path", "read_sections",
            "info", "ModelSource"]
@@ -31,6 +32,70 @@ _CONF_FIELDS = ("sample_rate", "frame_len", "hop", "n_fft", "n_mels", "n_ceps", 
                 "preemph", "log_floor", "window", "left", "right", "k_vb", "stride", "n_aam",
                 "n_landmarks", "reserved")
 _CONF_FORMAT = "<6I4f8I"  # fields 0-5 u32, 6-9 f32, 10-17 u32
+
+
+#: The .avm header: what is read before anything else.
+HEADER_BYTES = 64
+#: The largest file the format can describe: total_size is a u32, a multiple of 16.
+MAX_MODEL_BYTES = 0xFFFFFFF0
+
+
+def _model_error(code: int, name: str, detail: str = "") -> AvanimError:
+    return AvanimError(code, f"{name}: {strerror(code)}" + (f" ({detail})" if detail else ""))
+
+
+def check_header(head: bytes, size: int, name: str) -> int:
+    """Check the first bytes of an .avm of ``size`` bytes before the rest is
+    read: magic, version, and that ``total_size`` is the size of the file
+    (a shorter file is truncated, a longer one has bytes the format does
+    not describe). Returns total_size; raises AvanimError with the C code."""
+    if size > MAX_MODEL_BYTES:
+        raise _model_error(int(lib.AVANIM_ERR_MODEL_HEADER), name,
+                           f"{size} bytes: larger than an .avm can be ({MAX_MODEL_BYTES} bytes)")
+    if len(head) >= 4 and head[:4] != b"AVMF":
+        raise _model_error(int(lib.AVANIM_ERR_MODEL_MAGIC), name)
+    if len(head) < HEADER_BYTES:
+        raise _model_error(int(lib.AVANIM_ERR_MODEL_TRUNCATED), name,
+                           f"{size} bytes, shorter than the {HEADER_BYTES}-byte header")
+    version, = struct.unpack_from("<H", head, 4)
+    if version != 1:
+        raise _model_error(int(lib.AVANIM_ERR_MODEL_VERSION), name, f"version {version}, this library reads 1")
+    total, = struct.unpack_from("<I", head, 8)
+    if total > size:
+        raise _model_error(int(lib.AVANIM_ERR_MODEL_TRUNCATED), name,
+                           f"the header says {total} bytes, the file has {size}")
+    if total < size:
+        raise _model_error(int(lib.AVANIM_ERR_MODEL_HEADER), name,
+                           f"{size - total} bytes after the {total} bytes the header describes")
+    return total
+
+
+def read_model_file(path: Path) -> bytes:
+    """The bytes of the .avm at ``path``: a regular file whose header is
+    checked (64 bytes read) before the rest is read, so a huge or foreign
+    file is refused without reading it whole."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise ModelNotFoundError(f"model file {path} does not exist") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise IsADirectoryError(f"model {path} is a folder, not an .avm file")
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode) else
+                "a character device" if stat.S_ISCHR(st.st_mode) else
+                "a block device" if stat.S_ISBLK(st.st_mode) else
+                "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        raise OSError(f"model {path} is {kind}, not an .avm file")
+    name = str(path)
+    with open(path, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        head = fh.read(HEADER_BYTES)
+        total = check_header(head, size, name)
+        rest = fh.read(total - len(head))
+    blob = head + rest
+    if len(blob) != total:  # the file shrank while it was read
+        raise _model_error(int(lib.AVANIM_ERR_MODEL_TRUNCATED), name)
+    return blob
 
 
 def _align16(n: int) -> int:
@@ -141,7 +206,9 @@ def load_model(model: ModelSource = None) -> Model:
     if isinstance(model, Model):
         return model
     if isinstance(model, (bytes, bytearray, memoryview)):
-        return Model(bytes(model))
+        blob = bytes(model)
+        check_header(blob[:HEADER_BYTES], len(blob), "model")
+        return Model(blob)
     if model is None:
         path = default_model_path()
         if not path.is_file():
@@ -150,9 +217,7 @@ def load_model(model: ModelSource = None) -> Model:
                 "been shipped yet): pass model=PATH of an .avm file (avanim ... --model PATH)")
     else:
         path = Path(os.fspath(model))
-        if not path.is_file():
-            raise ModelNotFoundError(f"model file {path} does not exist")
-    return Model(path.read_bytes(), path)
+    return Model(read_model_file(path), path)
 
 
 def _info_dict(m: Model) -> dict[str, Any]:
