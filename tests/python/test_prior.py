@@ -1,0 +1,56 @@
+"""The articulatory prior of stage B (stage_a.ArticulatoryPrior): weights
+worked out by hand from its definition, and the pull towards the poses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from avanim_train.stage_a import ArticulatoryPrior
+
+
+def _prior() -> ArticulatoryPrior:
+    return ArticulatoryPrior(closed=np.array([-1.0, 0.0]), rest=np.array([0.0, -2.0]),
+                             taper_s=0.04, ramp_s=0.06, min_pause_s=0.15)
+
+
+def test_closure_weight_is_one_inside_and_tapers_outside():
+    # SIL 0-0.1 s (too short for rest), AA 0.1-0.3, B 0.3-0.35, AA 0.35-0.6
+    segs = [(0, 10, "SIL"), (10, 30, "AA"), (30, 35, "B"), (35, 60, "AA")]
+    t = np.array([0.30, 0.32, 0.35, 0.37, 0.39, 0.40, 0.28, 0.20])
+    w_c, w_r = _prior().weights(segs, t)
+    # inside: 1; 20 ms after the end (half the 40 ms taper): 1 - (0.5 - 0.5 cos(pi/2)) = 0.5;
+    # 40 ms and beyond: 0; 20 ms before the start: 0.5
+    assert w_c == pytest.approx([1, 1, 1, 0.5, 0, 0, 0.5, 0])
+    assert np.all(w_r == 0)  # the leading pause is 100 ms, under min_pause_s
+
+
+def test_rest_weight_ramps_in_inner_pauses_and_is_full_at_the_edges():
+    # SIL 0-0.3 s (utterance start), AA 0.3-0.5, SIL 0.5-0.8 (inner), AA 0.8-1.0
+    segs = [(0, 30, "SIL"), (30, 50, "AA"), (50, 80, "SIL"), (80, 100, "AA")]
+    t = np.array([0.0, 0.29, 0.50, 0.53, 0.56, 0.65, 0.77, 0.80, 0.9])
+    _, w_r = _prior().weights(segs, t)
+    # the leading pause: 1 from the utterance's start (no ramp there), ramping
+    # down towards the speech: 10 ms before its end 0.5 - 0.5 cos(pi/6);
+    # the inner pause: 0 at 0.50, 30 ms in (half the ramp) 0.5, 60 ms in 1, and
+    # symmetric at its end (0.77 s is 30 ms before it: 0.5); speech: 0
+    assert w_r == pytest.approx([1, 0.5 - 0.5 * np.cos(np.pi / 6), 0, 0.5, 1, 1, 0.5, 0, 0])
+
+
+def test_apply_pulls_to_the_poses():
+    segs = [(0, 20, "SIL"), (20, 40, "M"), (40, 60, "AA")]
+    t = np.array([0.1, 0.3, 0.5])
+    a = np.array([[3.0, 3.0], [3.0, 3.0], [3.0, 3.0]], np.float32)
+    out = _prior().apply(a, segs, t)
+    assert out.dtype == np.float32
+    assert out[0] == pytest.approx([0, -2])     # rest pose in the leading pause
+    assert out[1] == pytest.approx([-1, 0])     # closed pose inside the /m/
+    assert out[2] == pytest.approx([3, 3])      # a vowel is left alone
+
+
+def test_save_and_load(tmp_path):
+    p = _prior()
+    p.save(tmp_path / "prior.npz")
+    q = ArticulatoryPrior.load(tmp_path / "prior.npz")
+    assert np.array_equal(q.closed, p.closed) and np.array_equal(q.rest, p.rest)
+    assert (q.taper_s, q.ramp_s, q.min_pause_s) == (p.taper_s, p.ramp_s, p.min_pause_s)
