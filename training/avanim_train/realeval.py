@@ -275,6 +275,74 @@ def figure(utts: list[EvalUtt], systems: dict[str, Callable], out: Path, bank=No
     return out
 
 
+CARD_BEGIN = "<!-- realvoice:begin (written by python -m avanim_train.realeval --card) -->"
+CARD_END = "<!-- realvoice:end -->"
+
+
+def _table_rows(results: dict[str, dict[str, dict]], groups: list[str]) -> list[str]:
+    head = "| system | " + " | ".join(groups) + " |"
+    rows = [head, "|---|" + "---:|" * len(groups)]
+    for system, gs in results.items():
+        cells = []
+        for g in groups:
+            m = gs.get(g)
+            if not m or m["n_utterances"] == 0:
+                cells.append("-")
+            else:
+                cells.append(f"{_fmt(m['closure_hit']).strip()} / {_fmt(m['rest_closed']).strip()} / "
+                             f"{_fmt(m['r']).strip()}")
+        rows.append(f"| {system} | " + " | ".join(cells) + " |")
+    return rows
+
+
+def card_section(test: dict, ablations: dict | None, figure_rel: str | None) -> str:
+    """The card's "Real voices" section from realeval JSON results."""
+    groups = [g for g, _ in GROUPS]
+    res = test["results"]
+    any_sys = next(iter(res.values()))
+    counts = ", ".join(f"{g} {any_sys[g]['n_utterances']} utterances / {any_sys[g]['n_bilabial']} bilabials"
+                       for g in groups if any_sys.get(g))
+    lines = ["## Real voices", "",
+             "Real recordings of speakers that no model was trained or tuned on: the speechocean762 "
+             "test speakers (children and adults, first language Mandarin) and the Common Voice test "
+             "speakers (native US/UK/Irish/Australian and Indian-accented English), clean and under the "
+             "babble of six other talkers at 10 dB. Phones from forced alignment of the given words. "
+             "Each cell is **closure_hit / rest_closed / r** (`training/avanim_train/metrics.py`: the "
+             "share of /p b m/ of 30 ms or more whose minimum mouth_open is at most 0.25 L, L the "
+             "median vowel peak; the share of pauses of 200 ms or more whose median mouth_open is at "
+             "most 0.2 L; the correlation with a phone-only openness track). "
+             "Goal: closure 0.90 clean, 0.80 babble; rest 0.95; r 0.75.", "",
+             f"Material ({test['split']} speakers): {counts}.", "",
+             *_table_rows(res, groups), "",
+             "`stage A` rows are the ceiling: stage A's targets from the same phones, what a perfect "
+             "audio model would reproduce (`+ prior`: with the articulatory prior of stage B, "
+             "`stage_a.ArticulatoryPrior`). Reproduce: `make eval` (the models and the envelope "
+             "follower) or, from `training/`, `python -m avanim_train.realeval --ceiling`.", ""]
+    if ablations:
+        lines += ["### Ablations (validation speakers: this is where the choice was made)", "",
+                  *_table_rows(ablations["results"], groups), "",
+                  *(ablations.get("notes") or []), ""]
+    if figure_rel:
+        lines += [f"![mouth_open against the phones of four held-out real utterances]({figure_rel})", "",
+                  "mouth_open of each system, divided by its own vowel level L, against the aligned "
+                  "phones of four held-out utterances (a child, an adult woman, an adult man, a native "
+                  "speaker). Gold: /p b m/; grey: pauses; dotted: the 0.25 L closure threshold.", ""]
+    return "\n".join(lines)
+
+
+def write_card_section(card: Path, section: str) -> None:
+    """Put ``section`` between the markers in the card (appended the first time)."""
+    text = card.read_text() if card.exists() else ""
+    block = f"{CARD_BEGIN}\n{section}\n{CARD_END}"
+    if CARD_BEGIN in text and CARD_END in text:
+        pre, rest = text.split(CARD_BEGIN, 1)
+        _, post = rest.split(CARD_END, 1)
+        text = pre + block + post
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
+    card.write_text(text)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m avanim_train.realeval", description=__doc__.split("\n")[0])
     ap.add_argument("--split", choices=("test", "val"), default="test")
@@ -284,9 +352,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-envelope", action="store_true")
     ap.add_argument("--limit", type=int, default=None, help="at most N utterances per condition (quick look)")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here")
+    ap.add_argument("--card", action="store_true",
+                    help="write the card's Real voices section from --json (test) and --ablations (val)")
+    ap.add_argument("--ablations", type=Path, default=None, help="validation-split JSON for the ablation table")
     ap.add_argument("--figure", type=Path, default=None,
                     help="plot mouth_open against the phones of four held-out utterances (PNG)")
     args = ap.parse_args(argv)
+    if args.card:
+        if not args.json or not args.json.exists():
+            ap.error("--card needs --json with the test figures")
+        test = json.loads(args.json.read_text())
+        abl = json.loads(args.ablations.read_text()) if args.ablations and args.ablations.exists() else None
+        fig = args.figure
+        rel = (str(fig.relative_to(ROOT / "models")) if fig and fig.exists() and
+               fig.resolve().is_relative_to((ROOT / "models").resolve()) else None)
+        write_card_section(ROOT / "models" / "MODEL_CARD.md", card_section(test, abl, rel))
+        print(f"wrote the Real voices section of {ROOT / 'models' / 'MODEL_CARD.md'}")
+        return 0
     utts = eval_set(args.split)
     if args.limit:
         utts = [u for c in CONDITIONS for u in [v for v in utts if v.condition == c][:args.limit]]
