@@ -729,10 +729,13 @@ def fault_run(firmware: Path, cli_env: dict, models: ModelSet, tmp_path_factory:
 
 
 def test_fault_run_completes(fault_run: FaultRun) -> None:
+    """It runs to the end through every fault; the frames that fell due while
+    the port was gone were not delivered, and the exit status says so (3)."""
     p = fault_run.proc
-    assert p.returncode == 0, p.stderr
+    assert p.returncode == 3, p.stderr
     assert "Traceback" not in p.stderr
     assert "1 reconnects" in p.stdout and "is back after" in p.stderr
+    assert "frames were not delivered" in p.stderr.splitlines()[-1], p.stderr
 
 
 def test_firmware_counts_exactly_the_bad_frames_on_the_wire(fault_run: FaultRun, measurements: dict) -> None:

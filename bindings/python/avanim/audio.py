@@ -4,6 +4,7 @@ of any sample format (8/16/24/32-bit integer, float), any channel count."""
 from __future__ import annotations
 
 import os
+import struct
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -11,7 +12,39 @@ import numpy as np
 
 from .errors import AudioError
 
-__all__ = ["AudioReader", "read_audio"]
+__all__ = ["AudioReader", "read_audio", "wav_declared_frames"]
+
+
+def wav_declared_frames(path: str | os.PathLike) -> int | None:
+    """Sample frames the header of a RIFF/WAVE file promises (its ``data``
+    chunk size over the block size), or None when the file is not a plain
+    WAV or the size is a streaming placeholder (0 or 0xFFFFFFFF). Reads
+    only the chunk headers before the data."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(12)
+            if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+                return None
+            block_align = 0
+            for _ in range(64):  # chunks before "data": fmt, LIST, fact, ...
+                hdr = fh.read(8)
+                if len(hdr) < 8:
+                    return None
+                cid, size = hdr[:4], struct.unpack("<I", hdr[4:])[0]
+                if cid == b"fmt ":
+                    fmt = fh.read(size + (size & 1))
+                    if len(fmt) < 14:
+                        return None
+                    block_align = struct.unpack_from("<H", fmt, 12)[0]
+                elif cid == b"data":
+                    if block_align <= 0 or size in (0, 0xFFFFFFFF):
+                        return None
+                    return size // block_align
+                else:
+                    fh.seek(size + (size & 1), os.SEEK_CUR)
+    except OSError:
+        return None
+    return None
 
 
 class AudioReader:
@@ -42,6 +75,18 @@ class AudioReader:
         if self.n_samples <= 0:
             self._file.close()
             raise AudioError(f"audio file {self.path} holds no samples")
+        #: Sample frames the header promises beyond those in the file (a
+        #: truncated WAV: libsndfile reads what is there), else 0.
+        declared = wav_declared_frames(self.path) if self.subtype.startswith(("PCM", "FLOAT", "DOUBLE")) else None
+        self.missing_samples = max(0, declared - self.n_samples) if declared else 0
+
+    def truncation(self) -> str | None:
+        """A sentence when the file ends before its header says, else None."""
+        if not self.missing_samples:
+            return None
+        sr = self.sample_rate
+        return (f"{self.path} ends after {self.n_samples / sr:.2f} s of audio but its header says "
+                f"{(self.n_samples + self.missing_samples) / sr:.2f} s (a truncated file?)")
 
     @property
     def duration_s(self) -> float:

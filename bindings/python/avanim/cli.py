@@ -8,13 +8,17 @@
 
 Errors are one line on stderr and a non-zero exit status (no traceback;
 ``AVANIM_DEBUG=1`` shows it). Output files appear only when complete.
+Exit status: 0 success, 1 error, 2 usage, 3 ``stream`` did not deliver every
+frame, 130 Ctrl-C, 143 SIGTERM, 129 SIGHUP (docs/errors.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import signal
 import sys
 import time
 from fractions import Fraction
@@ -27,6 +31,84 @@ __all__ = ["main"]
 #: Files longer than this get a progress bar.
 PROGRESS_MIN_S = 30.0
 
+#: Exit status of ``stream`` when frames were not delivered.
+EXIT_UNDELIVERED = 3
+
+#: Serial rates --baud takes.
+MIN_BAUD, MAX_BAUD = 50, 12_000_000
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP: the clean-up of Ctrl-C (temporary files removed,
+    ffmpeg ended), then exit status 128 + the signal number."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _on_signal(signum: int, frame: object) -> None:
+    for sig in _SIGNALS:  # a second signal must not interrupt the clean-up
+        signal.signal(sig, signal.SIG_IGN)
+    raise Terminated(signum)
+
+
+_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
+
+
+def _exit_status(exc: KeyboardInterrupt) -> int:
+    return 128 + exc.signum if isinstance(exc, Terminated) else 130
+
+
+def _file_id(path: str | os.PathLike) -> tuple:
+    """What a path is: its device and inode when it exists (hard links are
+    one file), else its resolved name."""
+    from .outputs import output_path
+
+    real = os.path.realpath(output_path(path))
+    try:
+        st = os.stat(real)
+        return ("inode", st.st_dev, st.st_ino)
+    except OSError:
+        return ("path", real)
+
+
+def _check_outputs(outputs: list[tuple[str, str]], inputs: list[tuple[str, str]]) -> None:
+    """Refuse, before anything is written, an output that is one of the
+    inputs or another output (same resolved path, or the same file through a
+    hard link)."""
+    seen: dict[tuple, str] = {}
+    for what, path in inputs:
+        seen.setdefault(_file_id(path), f"the {what} {path}")
+    taken: dict[tuple, str] = {}
+    for flag, path in outputs:
+        fid = _file_id(path)
+        if fid in seen:
+            raise ValueError(f"{flag} {path} is {seen[fid]}: refusing to write over it")
+        if fid in taken:
+            raise ValueError(f"{flag} {path} and {taken[fid]} are the same file: give each output its own")
+        taken[fid] = f"{flag} {path}"
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, not {text}")
+    return v
+
+
+def _nonnegative_seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"must be zero or a positive number of seconds, not {text}")
+    return v
+
 
 def _animate(args: argparse.Namespace) -> int:
     from .animator import Animator
@@ -34,11 +116,23 @@ def _animate(args: argparse.Namespace) -> int:
     from .frames import Frames
     from .outputs import AtomicOutputs, CsvWriter
 
+    from .outputs import is_special, output_path
+
     if not (args.csv or args.video or args.plot):
         raise ValueError("nothing to write: give --csv, --video and/or --plot")
+    wanted = [(flag, p) for flag, p in (("--csv", args.csv), ("--video", args.video), ("--plot", args.plot)) if p]
+    inputs = [("input", args.input)] + [(what, p) for what, p in (("model", args.model), ("face model", args.face),
+                                                                   ("ONNX model", args.onnx)) if p]
+    _check_outputs(wanted, inputs)
+    to_stdout = any(is_special(output_path(p)) and _file_id(p) == _file_id("/dev/stdout") for _, p in wanted)
     anim = Animator(args.model, schedule=args.schedule, backend=args.backend, onnx_model=args.onnx)
     with AudioReader(args.input) as reader:  # fail early on a bad input, before any output exists
         duration, rate, channels = reader.duration_s, reader.sample_rate, reader.channels
+        short = reader.truncation()
+    if short is not None:
+        if args.strict:
+            raise AudioError(f"{short}; refused with --strict")
+        print(f"avanim: warning: {short}", file=sys.stderr)
     light: list[Frames] = []  # times and controls only, for the plot
     rows = 0
     t_anim = 0.0
@@ -98,21 +192,30 @@ def _animate(args: argparse.Namespace) -> int:
 
                 plot_summary(outputs.add(args.plot), envelope, Frames.concatenate(light, 0, 0),
                              title=f"{Path(args.input).name}  ({anim.model.path.name if anim.model.path else 'model'})")
-        except BaseException:
+        except BaseException as exc:
             if csv_fh is not None:
-                csv_fh.close()
+                try:
+                    csv_fh.close()
+                except OSError:
+                    pass
             if video is not None:
                 video.abort()
+            # name the user's path, not the temporary one
+            if isinstance(exc, OSError):
+                raise OSError(outputs.explain(exc)) from None
+            if isinstance(exc, RuntimeError):
+                raise RuntimeError(outputs.explain(exc)) from None
             raise
     total = time.perf_counter() - t0
     if not args.quiet:
+        out = sys.stderr if to_stdout else sys.stdout  # keep an output on stdout clean
         written = ", ".join(str(p) for p in (args.csv, args.video, args.plot) if p)
         print(f"{args.input}: {duration:.2f} s at {rate} Hz, {channels} channel(s) -> {rows} frames "
-              f"at {anim.frame_rate:.2f} fps")
-        print(f"wrote {written}")
+              f"at {anim.frame_rate:.2f} fps", file=out)
+        print(f"wrote {written}", file=out)
         print(f"real-time factor {duration / max(t_anim, 1e-9):.1f}x for the animation "
               f"({t_anim:.3f} s for {duration:.2f} s of audio; {duration / max(total, 1e-9):.1f}x "
-              "with writing the outputs)")
+              "with writing the outputs)", file=out)
     return 0
 
 
@@ -158,7 +261,7 @@ def _bench(args: argparse.Namespace) -> int:
 def _stream(args: argparse.Namespace) -> int:
     from .animator import Animator
     from .channel_map import ChannelMap
-    from .stream import FileFrames, MicFrames, Streamer, make_session
+    from .stream import FileFrames, MicFrames, StreamError, Streamer, make_session
     from .transport import SerialTransport, open_transport
 
     if (args.input is None) == (not args.mic):
@@ -167,8 +270,14 @@ def _stream(args: argparse.Namespace) -> int:
         raise ValueError("--protocol is needed: native, maestro, minissc, dmx or adalight")
     if args.fps is not None and not 0 < args.fps <= 1000:
         raise ValueError(f"--fps must be in (0, 1000], not {args.fps:g}")
-    if args.baud <= 0:
-        raise ValueError(f"--baud must be positive, not {args.baud}")
+    if not MIN_BAUD <= args.baud <= MAX_BAUD:
+        raise ValueError(f"--baud must be from {MIN_BAUD} to {MAX_BAUD}, not {args.baud}")
+    if not 0 <= args.failsafe_ms <= 65535:
+        raise ValueError(f"--failsafe-ms must be from 0 to 65535 (ms), not {args.failsafe_ms}")
+    if args.reconnect_timeout is not None and not (math.isfinite(args.reconnect_timeout)
+                                                   and args.reconnect_timeout >= 0):
+        raise ValueError(f"--reconnect-timeout must be zero or a positive number of seconds, "
+                         f"not {args.reconnect_timeout:g}")
     # Everything that can be wrong is found before the port is opened.
     chmap = ChannelMap.load(args.map, args.protocol) if args.map else ChannelMap.default(args.protocol)
     anim = Animator(args.model)
@@ -187,7 +296,8 @@ def _stream(args: argparse.Namespace) -> int:
     if source is None:
         MicFrames.check()
     log_fh = open(args.log, "w", newline="") if args.log else None
-    interrupted = False
+    interrupted: KeyboardInterrupt | None = None
+    failure: StreamError | None = None
     try:
         with Streamer(transport, session, fps=args.fps, frame_rate=anim.frame_rate, log=log_fh, say=say,
                       reconnect_timeout_s=args.reconnect_timeout) as streamer:
@@ -203,8 +313,11 @@ def _stream(args: argparse.Namespace) -> int:
                       f"{send_rate:.1f} frames/s, look-ahead {anim.lookahead_ms:.0f} ms", flush=True)
             try:
                 stats = streamer.run(source)
-            except KeyboardInterrupt:
-                interrupted = True
+            except KeyboardInterrupt as exc:
+                interrupted = exc
+                stats = streamer.stats
+            except StreamError as exc:  # the port stayed away: report what was delivered, then the error
+                failure = exc
                 stats = streamer.stats
     finally:
         if source is not None:
@@ -220,8 +333,14 @@ def _stream(args: argparse.Namespace) -> int:
         extra = session.summary()
         if extra:
             print(extra)
-    if interrupted and args.input is not None:
-        return 130
+    if failure is not None:
+        raise StreamError(f"{failure}; {stats.sent} of {stats.frames} frames sent, {stats.dropped} dropped")
+    if interrupted is not None and (args.input is not None or isinstance(interrupted, Terminated)):
+        return _exit_status(interrupted)
+    if stats.dropped:
+        print(f"avanim: error: {stats.dropped} of {stats.frames} frames were not delivered (dropped while "
+              f"{args.port} was away; {stats.sent} sent, {stats.reconnects} reconnects)", file=sys.stderr)
+        return EXIT_UNDELIVERED
     return 0
 
 
@@ -239,6 +358,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--backend", choices=("c", "onnx"), default="c")
     a.add_argument("--onnx", help="float .onnx export for --backend onnx (default: <model>.onnx)")
     a.add_argument("--face", help="appearance model .face.npz (default: <model>.face.npz if present)")
+    a.add_argument("--strict", action="store_true",
+                   help="a file that ends before its header says (truncated) is an error, not a warning")
     a.add_argument("--no-progress", action="store_true", help="no progress bar")
     a.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     a.set_defaults(func=_animate)
@@ -251,8 +372,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="per-frame cost through the C core and through Python")
     b.add_argument("--model", default=None)
     b.add_argument("--schedule", choices=("streaming", "exact"), default="streaming")
-    b.add_argument("--seconds", type=float, default=10.0, help="length of the test signal")
-    b.add_argument("--min-time", type=float, default=1.0, help="time each measurement for at least this")
+    b.add_argument("--seconds", type=_positive_seconds, default=10.0, help="length of the test signal")
+    b.add_argument("--min-time", type=_nonnegative_seconds, default=1.0,
+                   help="time each measurement for at least this")
     b.set_defaults(func=_bench)
 
     st = sub.add_parser("stream", help="drive a controller (servos, LEDs) in real time over a serial port or HID")
@@ -279,11 +401,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in _SIGNALS:
+            signal.signal(sig, _on_signal)
     try:
         return args.func(args)
-    except KeyboardInterrupt:
-        print("avanim: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        if isinstance(exc, Terminated):
+            print(f"avanim: stopped by {signal.Signals(exc.signum).name}", file=sys.stderr)
+        else:
+            print("avanim: interrupted", file=sys.stderr)
+        return _exit_status(exc)
     except Exception as exc:  # one line, no traceback
         if os.environ.get("AVANIM_DEBUG"):
             raise

@@ -57,7 +57,12 @@ class OnnxEngine:
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = 1
         opts.inter_op_num_threads = 1
-        self.session = ort.InferenceSession(str(Path(onnx_path)), opts, providers=["CPUExecutionProvider"])
+        try:
+            self.session = ort.InferenceSession(str(Path(onnx_path)), opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime's own exception types: truncated, not ONNX, unsupported
+            text = " ".join(str(exc).split())
+            reason = ("truncated or not ONNX: it does not parse" if "protobuf" in text.lower() else text[:160])
+            raise ValueError(f"{onnx_path} is not a readable ONNX model ({reason})") from None
         inp = self.session.get_inputs()[0]
         want = [1, self.k_a, int(conf["n_ceps"])]
         if list(inp.shape) != want:

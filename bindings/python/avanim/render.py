@@ -22,6 +22,7 @@ import shutil
 import subprocess
 from dataclasses import dataclass
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 
@@ -138,7 +139,20 @@ class Appearance:
 
 def load_appearance(path: str | os.PathLike, n_landmarks: int, n_aam: int) -> Appearance:
     """Read and check a ``.face.npz``; a ValueError says what is wrong."""
-    with np.load(str(path), allow_pickle=False) as z:
+    import zipfile
+
+    if Path(path).is_dir():
+        raise ValueError(f"face model {path} is a folder, not a .face.npz file")
+    try:
+        z = np.load(str(path), allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise ValueError("a single array, not an archive")
+    except FileNotFoundError:
+        raise FileNotFoundError(f"face model {path} does not exist") from None
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile):
+        raise ValueError(f"{path} is not a face appearance file (.face.npz: a numpy archive of the "
+                         "canvas, triangles and appearance basis)") from None
+    with z:
         missing = {"canvas_size", "canvas_shape", "triangles", "app_mean", "app_basis", "mask"} - set(z.files)
         if missing:
             raise ValueError(f"{path}: missing arrays {sorted(missing)}")
