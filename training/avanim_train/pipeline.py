@@ -145,7 +145,12 @@ def _rest_calibrated(face: FaceModel, k: int) -> Control:
     return Control(p=c.p, q=c.q, lo=lo, hi=c.hi)
 
 
-def load_prior(face: FaceModel) -> ArticulatoryPrior:
+#: mouth_open below which stage A's own closure is kept, and above which the
+#: prior pulls in full (stage_a.ArticulatoryPrior.gate).
+PRIOR_GATE = (0.05, 0.15)
+
+
+def load_prior(face: FaceModel, gate: tuple[float, float] = PRIOR_GATE) -> ArticulatoryPrior:
     """Stage B's articulatory prior (stage_a.ArticulatoryPrior) from s1's
     training sentences: ``closed`` is the mean AAM vector of the tighter half
     of his bilabial closures (the most closed frame of each /p b m/), ``rest``
@@ -171,7 +176,10 @@ def load_prior(face: FaceModel) -> ArticulatoryPrior:
     tight = d_closed_a <= np.median(d_closed_a)
     rest_v, rest_d = _s1_rest_frames(face, train_ids)
     shut = rest_d <= np.percentile(rest_d, 50)
-    prior = ArticulatoryPrior(closed=closed_a[tight].mean(0), rest=rest_v[shut].mean(0))
+    rows = np.concatenate([face.mean[:, None], face.basis], axis=1)
+    mouth_rows = rows[[2 * c.p, 2 * c.p + 1, 2 * c.q, 2 * c.q + 1]]
+    prior = ArticulatoryPrior(closed=closed_a[tight].mean(0), rest=rest_v[shut].mean(0),
+                              mouth_rows=mouth_rows, mouth_range=(c.lo, c.hi), gate=gate)
     log.info("articulatory prior: closed pose from %d closures, rest pose from %d pause frames",
              int(tight.sum()), int(shut.sum()))
     return prior

@@ -198,6 +198,25 @@ def stage_a_system(prior: bool) -> Callable[[EvalUtt], tuple[np.ndarray, np.ndar
     return run
 
 
+def s1_test_mse() -> dict[str, float]:
+    """Stage A on GRID s1's test sentences against his real tracks (eq. 3),
+    without and with the prior (the issue allows 10 % more MSE)."""
+    from .pipeline import WORK, evaluate_s1, load_face, load_prior, s1_sentences
+    from .stage_a import PhoneToAam, video_frame_times
+
+    face = load_face()
+    model = PhoneToAam.load(str(WORK / "models" / "stage_a.pt"))
+    pri = load_prior(face)
+    test = s1_sentences(face)["test"]
+    align = load_alignment(DATA / "align_grid_s1.tsv.gz")
+    plain = {s.id: model.predict_frames(s.phones) for s in test}
+    with_prior = {s.id: pri.apply(plain[s.id], align[s.id], video_frame_times(len(s.phones))) for s in test}
+    a, b = evaluate_s1(face, plain, test), evaluate_s1(face, with_prior, test)
+    return {"mse": a["mse"], "mse_prior": b["mse"], "eps_bilabial": a["eps_bilabial"],
+            "eps_bilabial_prior": b["eps_bilabial"], "eps_silence": a["eps_silence"],
+            "eps_silence_prior": b["eps_silence"]}
+
+
 def score(utts: list[EvalUtt], run_audio=None, run_phones=None, bank=None, desc: str = "") -> dict[str, dict]:
     from tqdm import tqdm
 
@@ -384,6 +403,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.ceiling:
         results["stage A"] = score(utts, run_phones=stage_a_system(False), desc="stage A")
         results["stage A + prior"] = score(utts, run_phones=stage_a_system(True), desc="stage A + prior")
+        s1 = s1_test_mse()
+        print("stage A on GRID s1's test sentences (real tracks): MSE %.0f, with the prior %.0f (%+.1f %%); "
+              "eps bilabial %.3f -> %.3f px, eps silence %.3f -> %.3f px" % (
+                  s1["mse"], s1["mse_prior"], 100 * (s1["mse_prior"] / s1["mse"] - 1), s1["eps_bilabial"],
+                  s1["eps_bilabial_prior"], s1["eps_silence"], s1["eps_silence_prior"]))
     if args.figure:
         systems = {"envelope": envelope_system, **{m.stem: avm_system(m) for m in args.models}}
         print(f"wrote {figure(utts, systems, args.figure, bank)}")
@@ -393,7 +417,8 @@ def main(argv: list[str] | None = None) -> int:
     print(report(results))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"split": args.split, "n_utterances": n_clean, "results": results},
+        extra = {"s1_stage_a": s1} if args.ceiling else {}
+        args.json.write_text(json.dumps({"split": args.split, "n_utterances": n_clean, "results": results, **extra},
                                         indent=1, default=float) + "\n")
     return 0
 

@@ -256,6 +256,14 @@ class ArticulatoryPrior:
     taper_s: float = 0.04
     ramp_s: float = 0.06
     min_pause_s: float = 0.15
+    #: mouth_open of a vector, as rows of the landmark model: ``(4, 1 + D)``
+    #: (mean, basis) rows of x_p, y_p, x_q, y_q, and the control's lo, hi. When
+    #: set, the pull acts only where stage A left the mouth open: scaled by
+    #: ``clip((mouth_open - gate[0]) / (gate[1] - gate[0]), 0, 1)``, so frames
+    #: it already shuts (GRID's own contexts) keep s1's real closure.
+    mouth_rows: np.ndarray | None = None
+    mouth_range: tuple[float, float] = (0.0, 1.0)
+    gate: tuple[float, float] = (0.0, 0.0)
 
     @staticmethod
     def _cosine(x: np.ndarray) -> np.ndarray:
@@ -293,16 +301,29 @@ class ArticulatoryPrior:
         """Stage A's AAM trajectory at ``times_s`` with the prior imposed."""
         w_c, w_r = self.weights(segments, times_s)
         a = np.asarray(aam, np.float64)
+        if self.mouth_rows is not None and self.gate[1] > self.gate[0]:
+            g = np.clip((self.mouth_open(a) - self.gate[0]) / (self.gate[1] - self.gate[0]), 0.0, 1.0)
+            w_c, w_r = w_c * g, w_r * g
         a = a + w_c[:, None] * (self.closed[None, :] - a)
         a = a + w_r[:, None] * (self.rest[None, :] - a)
         return a.astype(np.asarray(aam).dtype)
 
+    def mouth_open(self, a: np.ndarray) -> np.ndarray:
+        """The mouth_open control of AAM vectors ``(n, D)`` (not clipped)."""
+        assert self.mouth_rows is not None
+        r = self.mouth_rows[:, :1].T + np.asarray(a, np.float64) @ self.mouth_rows[:, 1:].T  # (n, 4)
+        d = np.hypot(r[:, 0] - r[:, 2], r[:, 1] - r[:, 3])
+        lo, hi = self.mouth_range
+        return (d - lo) / (hi - lo)
+
     def save(self, path) -> None:
         np.savez(path, closed=self.closed, rest=self.rest,
-                 params=np.array([self.taper_s, self.ramp_s, self.min_pause_s]))
+                 params=np.array([self.taper_s, self.ramp_s, self.min_pause_s, *self.mouth_range, *self.gate]),
+                 mouth_rows=self.mouth_rows if self.mouth_rows is not None else np.zeros((0, 0)))
 
     @classmethod
     def load(cls, path) -> "ArticulatoryPrior":
         z = np.load(path)
-        taper, ramp, min_pause = (float(v) for v in z["params"])
-        return cls(z["closed"], z["rest"], taper, ramp, min_pause)
+        taper, ramp, min_pause, lo, hi, g0, g1 = (float(v) for v in z["params"])
+        rows = z["mouth_rows"] if z["mouth_rows"].size else None
+        return cls(z["closed"], z["rest"], taper, ramp, min_pause, rows, (lo, hi), (g0, g1))
