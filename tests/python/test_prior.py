@@ -54,3 +54,26 @@ def test_save_and_load(tmp_path):
     q = ArticulatoryPrior.load(tmp_path / "prior.npz")
     assert np.array_equal(q.closed, p.closed) and np.array_equal(q.rest, p.rest)
     assert (q.taper_s, q.ramp_s, q.min_pause_s) == (p.taper_s, p.ramp_s, p.min_pause_s)
+
+
+def test_speed_perturb_scales_the_timings_with_the_audio():
+    from avanim_train.align import n_frames_for
+    from avanim_train.pipeline import speed_perturb
+
+    x = np.random.default_rng(0).standard_normal(32000)
+    segs = [(0, 50, "SIL"), (50, 120, "AA"), (120, 200, "SIL")]
+    changed = 0
+    for seed in range(12):
+        y, s = speed_perturb(x, segs, seed, 0.12)
+        # the segments tile the new signal's 10 ms frames, in the same order
+        assert s[0][0] == 0 and s[-1][1] == n_frames_for(len(y))
+        assert all(a[1] == b[0] for a, b in zip(s, s[1:])) and [p for _, _, p in s] == ["SIL", "AA", "SIL"]
+        scale = len(y) / len(x)
+        if abs(scale - 1) > 1e-9:
+            changed += 1
+            assert 0.87 < 1 / scale < 1.13
+            # each boundary moves with the time axis (to the nearest frame)
+            assert abs(s[1][0] - 50 * scale) <= 1 and abs(s[2][0] - 120 * scale) <= 1
+        else:
+            assert s == segs and y is x
+    assert 2 <= changed <= 10  # about half of the draws perturb

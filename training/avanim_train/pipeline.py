@@ -55,6 +55,8 @@ class PipelineConfig:
     #: Share of the TTS training utterances kept (seeded): real speech must
     #: carry most of the weight.
     tts_keep: float = 0.3
+    #: Speed perturbation of the real training voices: +-spread (0: none).
+    speed_perturb: float = 0.12
 
 
 # ------------------------------------------------------------------- the AAM
@@ -338,19 +340,24 @@ def build_utts(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam, entrie
     from tqdm import tqdm
 
     for e in tqdm(entries, desc=f"stage B {tag}", mininterval=5.0):
-        x = corpus.load_audio(e)
-        segs = corpus.load_phones(e)
-        times = output_times(conf, len(x))
-        if len(times) < 2:
+        x0 = corpus.load_audio(e)
+        segs0 = corpus.load_phones(e)
+        if len(output_times(conf, len(x0))) < 2:
             continue
-        synth = stage_a.predict_times(segs, times)
-        if prior is not None:
-            synth = prior.apply(synth, segs, times)
-        synth = synth.astype(np.float32)
-        phones = _phones_at_times(segs, times)
-        real, real_valid = (_real_track(face, e.get("sentence_id") or e["id"], times)
-                            if e["source"] == "grid-s1" else (None, None))
         for k, cond in enumerate(conditions):
+            x, segs = x0, segs0
+            if cond == "random" and cfg.speed_perturb and not str(e["source"]).startswith("tts"):
+                # real voices only (the TTS voices are already warped): speed and
+                # vocal-tract length together, the timings scaled with them
+                x, segs = speed_perturb(x0, segs0, aug.utterance_seed(e["id"], f"speed{k}"), cfg.speed_perturb)
+            times = output_times(conf, len(x))
+            synth = stage_a.predict_times(segs, times)
+            if prior is not None:
+                synth = prior.apply(synth, segs, times)
+            synth = synth.astype(np.float32)
+            phones = _phones_at_times(segs, times)
+            real, real_valid = (_real_track(face, e.get("sentence_id") or e["id"], times)
+                                if e["source"] == "grid-s1" and x is x0 else (None, None))
             if cond == "clean":
                 y = x
             elif cond == "random":
@@ -367,6 +374,31 @@ def build_utts(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam, entrie
         cache.parent.mkdir(parents=True, exist_ok=True)
         cache.write_bytes(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
     return out
+
+
+def speed_perturb(x: np.ndarray, segs: list, seed: int, spread: float) -> tuple[np.ndarray, list]:
+    """Play ``x`` at a speed drawn from [1 - spread, 1 + spread] (half of the
+    draws leave it alone): pitch and formants move with the speed, as from a
+    shorter or longer vocal tract, and the phone boundaries are scaled with
+    the time axis (rounded to the 10 ms frames; the segments still tile the
+    new length)."""
+    from .align import n_frames_for
+    from .corpus import warp_audio
+
+    rng = np.random.default_rng(seed)
+    if rng.random() < 0.5:
+        return x, segs
+    y, scale = warp_audio(x, float(rng.uniform(1 - spread, 1 + spread)))
+    n = n_frames_for(len(y))
+    out, prev = [], 0
+    for i, (s, e, p) in enumerate(segs):
+        end = n if i == len(segs) - 1 else min(n, int(round(e * scale)))
+        if end > prev:
+            out.append((prev, end, p))
+            prev = end
+    if out and out[-1][1] < n:
+        out[-1] = (out[-1][0], n, out[-1][2])
+    return y, out
 
 
 # ------------------------------------------------------------- stage C
@@ -526,9 +558,10 @@ def corpus_sets(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
     suffix = "" if prior is None else "-prior"
     if cfg.tts_keep < 1:
         suffix += f"-tts{cfg.tts_keep:g}"
+    train_suffix = suffix + (f"-sp{cfg.speed_perturb:g}" if cfg.speed_perturb else "")
     conds_train = ["clean"] + ["random"] * cfg.augment_copies
     sets = {
-        "train": build_utts(cfg, face, stage_a, by["train"], conds_train, babble, "train" + suffix, prior),
+        "train": build_utts(cfg, face, stage_a, by["train"], conds_train, babble, "train" + train_suffix, prior),
         "val": build_utts(cfg, face, stage_a, by["val"], ["clean"], babble, "val" + suffix, prior),
         "test": build_utts(cfg, face, stage_a, by["test"], list(test_conditions), babble,
                            "test-" + "-".join(test_conditions) + suffix, prior),
@@ -585,6 +618,9 @@ def run_default(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
         "target_face": "GRID s1", "train_sources": sorted({u.source for u in sets["train"]}),
         "train_utterances": len(sets["train"]), "hidden": [cfg.train.hidden1, cfg.train.hidden2],
         "dense": cfg.train.dense, "mouth_coeffs_0based": face.mouth_coeffs,
+        "articulatory_prior": cfg.prior, "tts_keep": cfg.tts_keep, "speed_perturb": cfg.speed_perturb,
+        "train_utterances_by_source": {src: sum(u.source == src and u.condition == "clean" for u in sets["train"])
+                                       for src in sorted({u.source for u in sets["train"]})},
         "created": time.strftime("%Y-%m-%d"),
     }
     if ship or name == "default":
@@ -706,6 +742,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="cells per direction of the two BLSTM pairs and the dense width "
                          "(default: TrainConfig's 64,64,256)")
     ap.add_argument("--ship", action="store_true", help="export models/<name>.* even if not 'default'")
+    ap.add_argument("--no-prior", action="store_true",
+                    help="stage B targets without the articulatory prior (an ablation)")
+    ap.add_argument("--tts-keep", type=float, default=None, metavar="F",
+                    help="share of the TTS training utterances kept (default: PipelineConfig's 0.3)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     torch.set_num_threads(1)
@@ -718,6 +758,12 @@ def main(argv: list[str] | None = None) -> int:
         if min(h1, h2, dense) < 1:
             ap.error(f"--size {args.size}: sizes must be positive")
         cfg = replace(cfg, train=replace(cfg.train, hidden1=h1, hidden2=h2, dense=dense))
+    if args.no_prior:
+        cfg = replace(cfg, prior=False)
+    if args.tts_keep is not None:
+        if not 0 < args.tts_keep <= 1:
+            ap.error("--tts-keep must lie in (0, 1]")
+        cfg = replace(cfg, tts_keep=args.tts_keep)
     t0 = time.time()
     face = load_face()
     if args.step in ("stage-a", "default", "all"):
