@@ -6,6 +6,7 @@ test is never used to produce an expected value.
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -288,3 +289,38 @@ def test_target_mean():
     # columns [1, 3, 5, 7] -> 4 and [0, 0, 2, 2] -> 1, from a (2, 2, 2) batch
     a = t([[[1.0, 0.0], [3.0, 0.0]], [[5.0, 2.0], [7.0, 2.0]]])
     assert torch.equal(target_mean(a), t([4.0, 1.0]))
+
+
+def test_closure_loss_by_hand():
+    from avanim_train.losses import closure_loss, split_closure_spec
+
+    # targets shut (<= 0.02) at frames 0, 1 and 3; frame 2 is an open vowel
+    m_t = torch.tensor([0.0, -0.3, 0.6, 0.02])
+    m_p = torch.tensor([0.2, 0.1, 0.1, 0.0])
+    # frame 0: (0.2 - 0)^2 = 0.04; frame 1: target clamped to 0, (0.1)^2 = 0.01;
+    # frame 2 not shut: 0; frame 3: 0.0 - 0.02 < 0 -> 0. Mean over 4 frames: 0.05 / 4
+    assert float(closure_loss(m_t, m_p)) == pytest.approx(0.0125)
+    # a prediction more closed than the target costs nothing
+    assert float(closure_loss(m_t, torch.tensor([-1.0, -1.0, 0.6, -1.0]))) == 0.0
+    assert split_closure_spec("co:2,5,9@0.1+close:4") == ("co:2,5,9@0.1", 4.0)
+    assert split_closure_spec("mse") == ("mse", 0.0)
+    with pytest.raises(ValueError):
+        split_closure_spec("mse+close:x")
+
+
+def test_mouth_opening_matches_the_landmarks():
+    from avanim_train.losses import MouthOpening
+
+    rng = np.random.default_rng(1)
+    d = 5
+    mean = rng.normal(size=68) * 10
+    basis = rng.normal(size=(68, d))
+    t_mean, t_std = rng.normal(size=d), rng.uniform(0.5, 2, size=d)
+    p, q, lo, hi = 28, 32, 1.0, 9.0
+    rows = np.concatenate([mean[:, None], basis], axis=1)[[2 * p, 2 * p + 1, 2 * q, 2 * q + 1]]
+    z = rng.normal(size=(3, d))
+    a = z * t_std + t_mean
+    lm = (mean + a @ basis.T).reshape(3, 34, 2)
+    want = (np.linalg.norm(lm[:, p] - lm[:, q], axis=1) - lo) / (hi - lo)
+    got = MouthOpening(rows, lo, hi, t_mean, t_std)(torch.as_tensor(z, dtype=torch.float32))
+    assert got.detach().numpy() == pytest.approx(want, rel=1e-4, abs=1e-4)

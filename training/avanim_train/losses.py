@@ -59,8 +59,9 @@ Spec strings (case-insensitive, see :func:`parse_spec`)::
 from __future__ import annotations
 
 import re
-from typing import Sequence
+from typing import Any, Sequence
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -74,6 +75,9 @@ __all__ = [
     "target_mean",
     "parse_spec",
     "PerceptualLoss",
+    "MouthOpening",
+    "closure_loss",
+    "split_closure_spec",
 ]
 
 #: The loss kinds, in the paper's order.
@@ -357,3 +361,57 @@ class PerceptualLoss(nn.Module):
 
     def extra_repr(self) -> str:
         return repr(self.spec)
+
+
+# ------------------------------------------------------------------------
+# Beyond the paper: a closure term on the mouth opening itself (issue 10)
+# ------------------------------------------------------------------------
+
+
+class MouthOpening(torch.nn.Module):
+    """mouth_open of z-scored AAM vectors, differentiably: ``a = z * t_std +
+    t_mean``, the two inner-lip landmarks ``r = mean + basis @ a`` (only their
+    four rows are needed, ``rows`` = ``(4, 1 + D)``: the mean and the basis rows
+    of x_p, y_p, x_q, y_q), ``(|r_p - r_q| - lo) / (hi - lo)`` (not clipped)."""
+
+    def __init__(self, rows: Any, lo: float, hi: float, t_mean: Any, t_std: Any) -> None:
+        super().__init__()
+        rows = torch.as_tensor(np.asarray(rows, np.float64), dtype=torch.float32)
+        self.register_buffer("r0", rows[:, 0])
+        self.register_buffer("rb", rows[:, 1:])
+        self.register_buffer("t_mean", torch.as_tensor(np.asarray(t_mean), dtype=torch.float32))
+        self.register_buffer("t_std", torch.as_tensor(np.asarray(t_std), dtype=torch.float32))
+        self.lo, self.hi = float(lo), float(hi)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        a = z * self.t_std + self.t_mean
+        r = self.r0 + a @ self.rb.T
+        d = torch.sqrt((r[..., 0] - r[..., 2]) ** 2 + (r[..., 1] - r[..., 3]) ** 2 + 1e-12)
+        return (d - self.lo) / (self.hi - self.lo)
+
+
+def closure_loss(m_target: torch.Tensor, m_pred: torch.Tensor, closed_below: float = 0.02) -> torch.Tensor:
+    """Mean over all frames of ``relu(m_pred - max(m_target, 0))^2`` on the
+    frames whose target is shut (``m_target <= closed_below``), 0 on the others:
+    only an opening where the lips should be shut is penalised (a bilabial
+    closure or a pause in the targets of stage B)."""
+    if m_target.shape != m_pred.shape:
+        raise ValueError(f"shapes differ: {tuple(m_target.shape)} vs {tuple(m_pred.shape)}")
+    shut = (m_target <= closed_below).float()
+    err = torch.relu(m_pred - torch.clamp(m_target, min=0.0))
+    return (shut * err ** 2).mean()
+
+
+def split_closure_spec(spec: str) -> tuple[str, float]:
+    """``"co:2,5,9@0.1+close:4"`` -> ``("co:2,5,9@0.1", 4.0)``: the paper's loss
+    and the weight of :func:`closure_loss` added to it (0 when absent)."""
+    base, sep, weight = spec.partition("+close:")
+    if not sep:
+        return spec, 0.0
+    try:
+        lam = float(weight)
+    except ValueError:
+        raise ValueError(f"{spec!r}: the closure weight after '+close:' must be a number") from None
+    if not lam >= 0:
+        raise ValueError(f"{spec!r}: the closure weight must be >= 0")
+    return base, lam

@@ -427,9 +427,11 @@ def _use_real(utts: list[Utt]) -> list[Utt]:
 
 def fit(cfg: PipelineConfig, conf: Conf, train_utts: list[Utt], val_utts: list[Utt],
         loss_spec: str, tc: TrainConfig | None = None, target: str = "synth",
-        net=None) -> Trained:
+        net=None, face: FaceModel | None = None) -> Trained:
     """Stage C training with loss ``loss_spec`` (losses.parse_spec format, 1-based
-    coefficient numbers as in the paper) on synthetic or real targets."""
+    coefficient numbers as in the paper) on synthetic or real targets.
+    ``+close:W`` after the spec adds W times losses.closure_loss on the
+    mouth opening (it needs ``face``)."""
     tc = tc or cfg.train
     if target == "real":
         train_utts, val_utts = _use_real(train_utts), _use_real(val_utts)
@@ -443,10 +445,23 @@ def fit(cfg: PipelineConfig, conf: Conf, train_utts: list[Utt], val_utts: list[U
     # as closures); ours is oriented so that +a opens it (aam_report.json), so
     # the losses see -a. MSE and L^CO are unchanged by the sign (eq. 7 is
     # symmetric under a -> -a); L^C then weights closures, as eq. 8 intends.
-    perceptual = PerceptualLoss.from_spec(loss_spec, torch.zeros(conf.n_aam))
+    from .losses import MouthOpening, closure_loss, split_closure_spec
+
+    base_spec, lam = split_closure_spec(loss_spec)
+    perceptual = PerceptualLoss.from_spec(base_spec, torch.zeros(conf.n_aam))
+    mouth = None
+    if lam > 0:
+        if face is None:
+            raise ValueError(f"{loss_spec!r}: the closure term needs the face model")
+        c = face.controls[0]
+        rows = np.concatenate([face.mean[:, None], face.basis], axis=1)[[2 * c.p, 2 * c.p + 1, 2 * c.q, 2 * c.q + 1]]
+        mouth = MouthOpening(rows, c.lo, c.hi, t_mean, t_std)
 
     def loss_fn(y: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-        return perceptual(-y, -p)
+        loss = perceptual(-y, -p)
+        if mouth is not None:
+            loss = loss + lam * closure_loss(mouth(y), mouth(p))
+        return loss
     log.info("stage C: %s on %d windows (%s targets), val %d", loss_spec, len(tr), target,
              len(va) if va else 0)
     net, hist = train(tc, conf, tr, va, loss_fn, log=log.info, net_factory=net)
@@ -609,7 +624,7 @@ def run_default(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
     any model with ``ship``, is written to models/<name>.avm, -f32.avm and .onnx."""
     sets = corpus_sets(cfg, face, stage_a)
     conf = model_conf(cfg, face.n_aam)
-    model = fit(cfg, conf, sets["train"], sets["val"], loss)
+    model = fit(cfg, conf, sets["train"], sets["val"], loss, face=face)
     test = [u for u in sets["test"] if u.condition == "clean"]
     preds = predictions(model, test)
     meta = {
