@@ -365,15 +365,18 @@ def write_card_section(card: Path, section: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m avanim_train.realeval", description=__doc__.split("\n")[0])
     ap.add_argument("--split", choices=("test", "val"), default="test")
-    ap.add_argument("--models", nargs="*", type=Path,
-                    default=[p for p in (ROOT / "models" / "default.avm", ROOT / "models" / "large.avm") if p.exists()])
+    ap.add_argument("--models", nargs="*", default=None, metavar="PATH[=LABEL]",
+                    help="models to score (default: models/default.avm and models/large.avm); "
+                         "LABEL names a model's rows")
     ap.add_argument("--ceiling", action="store_true", help="also stage A's targets (needs training/work/models/stage_a.pt)")
     ap.add_argument("--no-envelope", action="store_true")
     ap.add_argument("--limit", type=int, default=None, help="at most N utterances per condition (quick look)")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here")
     ap.add_argument("--card", action="store_true",
                     help="write the card's Real voices section from --json (test) and --ablations (val)")
-    ap.add_argument("--ablations", type=Path, default=None, help="validation-split JSON for the ablation table")
+    ap.add_argument("--ablations", type=Path, nargs="*", default=None,
+                    help="validation-split JSON files for the ablation table (merged in order)")
+    ap.add_argument("--notes", type=Path, default=None, help="a text file of notes under the ablation table")
     ap.add_argument("--figure", type=Path, default=None,
                     help="plot mouth_open against the phones of four held-out utterances (PNG)")
     args = ap.parse_args(argv)
@@ -381,13 +384,25 @@ def main(argv: list[str] | None = None) -> int:
         if not args.json or not args.json.exists():
             ap.error("--card needs --json with the test figures")
         test = json.loads(args.json.read_text())
-        abl = json.loads(args.ablations.read_text()) if args.ablations and args.ablations.exists() else None
+        abl = None
+        if args.ablations:
+            abl = {"results": {}}
+            for f in args.ablations:
+                abl["results"].update(json.loads(f.read_text())["results"])
+            if args.notes and args.notes.exists():
+                abl["notes"] = args.notes.read_text().strip().splitlines()
         fig = args.figure
         rel = (str(fig.relative_to(ROOT / "models")) if fig and fig.exists() and
                fig.resolve().is_relative_to((ROOT / "models").resolve()) else None)
         write_card_section(ROOT / "models" / "MODEL_CARD.md", card_section(test, abl, rel))
         print(f"wrote the Real voices section of {ROOT / 'models' / 'MODEL_CARD.md'}")
         return 0
+    if args.models is None:
+        args.models = [str(p) for p in (ROOT / "models" / "default.avm", ROOT / "models" / "large.avm") if p.exists()]
+    models: list[tuple[Path, str]] = []
+    for spec in args.models:
+        path, _, label = spec.partition("=")
+        models.append((Path(path), label or Path(path).name))
     utts = eval_set(args.split)
     if args.limit:
         utts = [u for c in CONDITIONS for u in [v for v in utts if v.condition == c][:args.limit]]
@@ -398,8 +413,8 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, dict[str, dict]] = {}
     if not args.no_envelope:
         results["envelope follower"] = score(utts, envelope_system, bank=bank, desc="envelope")
-    for m in args.models:
-        results[m.name] = score(utts, avm_system(m), bank=bank, desc=m.name)
+    for path, label in models:
+        results[label] = score(utts, avm_system(path), bank=bank, desc=label)
     if args.ceiling:
         results["stage A"] = score(utts, run_phones=stage_a_system(False), desc="stage A")
         results["stage A + prior"] = score(utts, run_phones=stage_a_system(True), desc="stage A + prior")
@@ -409,7 +424,7 @@ def main(argv: list[str] | None = None) -> int:
                   s1["mse"], s1["mse_prior"], 100 * (s1["mse_prior"] / s1["mse"] - 1), s1["eps_bilabial"],
                   s1["eps_bilabial_prior"], s1["eps_silence"], s1["eps_silence_prior"]))
     if args.figure:
-        systems = {"envelope": envelope_system, **{m.stem: avm_system(m) for m in args.models}}
+        systems = {"envelope": envelope_system, **{label: avm_system(path) for path, label in models}}
         print(f"wrote {figure(utts, systems, args.figure, bank)}")
     n_clean = sum(u.condition == "clean" for u in utts)
     print(f"real voices, {args.split} speakers: {n_clean} utterances "
