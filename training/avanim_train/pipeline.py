@@ -757,6 +757,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="cells per direction of the two BLSTM pairs and the dense width "
                          "(default: TrainConfig's 64,64,256)")
     ap.add_argument("--ship", action="store_true", help="export models/<name>.* even if not 'default'")
+    ap.add_argument("--epochs", type=int, default=None, help="stage C epochs (default: TrainConfig's 10)")
+    ap.add_argument("--windows", type=int, default=None,
+                    help="training windows drawn per epoch (default: TrainConfig's 80,000)")
     ap.add_argument("--no-prior", action="store_true",
                     help="stage B targets without the articulatory prior (an ablation)")
     ap.add_argument("--tts-keep", type=float, default=None, metavar="F",
@@ -773,6 +776,13 @@ def main(argv: list[str] | None = None) -> int:
         if min(h1, h2, dense) < 1:
             ap.error(f"--size {args.size}: sizes must be positive")
         cfg = replace(cfg, train=replace(cfg.train, hidden1=h1, hidden2=h2, dense=dense))
+    for flag, value in (("--epochs", args.epochs), ("--windows", args.windows)):
+        if value is not None and value < 1:
+            ap.error(f"{flag} must be positive")
+    if args.epochs:
+        cfg = replace(cfg, train=replace(cfg.train, epochs=args.epochs))
+    if args.windows:
+        cfg = replace(cfg, train=replace(cfg.train, windows_per_epoch=args.windows))
     if args.no_prior:
         cfg = replace(cfg, prior=False)
     if args.tts_keep is not None:
