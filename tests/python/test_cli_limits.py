@@ -95,23 +95,32 @@ def test_symlinked_output_keeps_the_link(cli_env: dict, models: ModelSet, wav: P
 # ------------------------------------------------------------ non-regular outputs
 
 
-def test_csv_to_stdout(cli_env: dict, models: ModelSet, wav: Path) -> None:
-    for dest in ("-", "/dev/stdout"):
+def test_csv_to_stdout(cli_env: dict, models: ModelSet, wav: Path, tmp_path: Path) -> None:
+    # /dev/stdout is a link to /proc/self/fd/1: a private one, so that a
+    # regression (a file renamed over it) cannot break the machine's
+    stdout = tmp_path / "stdout"
+    stdout.symlink_to("/proc/self/fd/1")
+    for dest in ("-", str(stdout)):
         proc = run_cli(cli_env, "animate", str(wav), "--csv", dest, "--model", str(models.int8_avm))
         assert proc.returncode == 0, proc.stderr
         lines = proc.stdout.splitlines()
         assert lines[0].startswith("time_s,mouth_open") and len(lines) == 1 + 67, lines[:3]
         assert "wrote" in proc.stderr  # the summary keeps off the data
-    assert Path("/dev/stdout").is_symlink() or Path("/dev/stdout").exists()
+        assert stdout.is_symlink()
 
 
-def test_output_to_a_device_is_written_in_place(cli_env: dict, models: ModelSet, wav: Path) -> None:
-    st = os.stat("/dev/null")
-    proc = run_cli(cli_env, "animate", str(wav), "--csv", "/dev/null", "--model", str(models.int8_avm))
+def test_output_to_a_device_is_written_in_place(cli_env: dict, models: ModelSet, wav: Path,
+                                               tmp_path: Path) -> None:
+    # a private null device, so that a regression cannot replace /dev/null
+    null = tmp_path / "null"
+    if subprocess.run(["mknod", "-m", "666", str(null), "c", "1", "3"], capture_output=True).returncode != 0:
+        pytest.skip("cannot make a device node here (needs root)")
+    st = os.stat(null)
+    proc = run_cli(cli_env, "animate", str(wav), "--csv", str(null), "--model", str(models.int8_avm))
     assert proc.returncode == 0, proc.stderr
-    after = os.stat("/dev/null")
+    after = os.stat(null)
     assert (after.st_ino, after.st_mode, after.st_rdev) == (st.st_ino, st.st_mode, st.st_rdev)
-    assert not list(Path("/dev").glob(".null.*.part*"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["null", "talk.wav"]
 
 
 def test_output_to_a_fifo(cli_env: dict, models: ModelSet, wav: Path, tmp_path: Path) -> None:

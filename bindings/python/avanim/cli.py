@@ -200,6 +200,9 @@ def _animate(args: argparse.Namespace) -> int:
                     pass
             if video is not None:
                 video.abort()
+            render = sys.modules.get(__package__ + ".render")
+            if render is not None:  # an ffmpeg started but not yet held (a signal in between)
+                render.abort_all()
             # name the user's path, not the temporary one
             if isinstance(exc, OSError):
                 raise OSError(outputs.explain(exc)) from None

@@ -305,6 +305,20 @@ class StripPlot:
         return img
 
 
+#: ffmpeg processes still running, for :func:`abort_all` (a signal may land
+#: between a VideoWriter starting ffmpeg and its caller holding the writer).
+_LIVE: set[subprocess.Popen] = set()
+
+
+def abort_all() -> None:
+    """End every ffmpeg a VideoWriter started and has not closed."""
+    for proc in list(_LIVE):
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+        _LIVE.discard(proc)
+
+
 class VideoWriter:
     """BGR frames at ``fps`` to an H.264 MP4 through ffmpeg, the audio of
     ``audio_path`` muxed in. Written to ``path`` (the caller renames)."""
@@ -325,6 +339,7 @@ class VideoWriter:
         cmd += ["-c:v", "libx264", "-preset", "veryfast", "-crf", "20", "-pix_fmt", "yuv420p",
                 "-movflags", "+faststart", "-f", "mp4", str(path)]
         self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+        _LIVE.add(self._proc)
         self.frames = 0
 
     def write(self, img: np.ndarray) -> None:
@@ -345,6 +360,7 @@ class VideoWriter:
                 pass
         err = self._proc.stderr.read().decode("utf-8", "replace").strip() if self._proc.stderr else ""
         rc = self._proc.wait()
+        _LIVE.discard(self._proc)
         if rc != 0:
             last = err.splitlines()[-1] if err else f"exit status {rc}"
             raise RuntimeError(f"ffmpeg failed: {last}")
@@ -353,6 +369,7 @@ class VideoWriter:
         if self._proc.poll() is None:
             self._proc.kill()
         self._proc.wait()
+        _LIVE.discard(self._proc)
 
 
 class Envelope:
