@@ -391,9 +391,9 @@ def main(argv: list[str] | None = None) -> int:
                 abl["results"].update(json.loads(f.read_text())["results"])
             if args.notes and args.notes.exists():
                 abl["notes"] = args.notes.read_text().strip().splitlines()
-        fig = args.figure
-        rel = (str(fig.relative_to(ROOT / "models")) if fig and fig.exists() and
-               fig.resolve().is_relative_to((ROOT / "models").resolve()) else None)
+        fig = args.figure.resolve() if args.figure else None
+        models_dir = (ROOT / "models").resolve()
+        rel = str(fig.relative_to(models_dir)) if fig and fig.exists() and fig.is_relative_to(models_dir) else None
         write_card_section(ROOT / "models" / "MODEL_CARD.md", card_section(test, abl, rel))
         print(f"wrote the Real voices section of {ROOT / 'models' / 'MODEL_CARD.md'}")
         return 0
