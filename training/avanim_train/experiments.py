@@ -206,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def s1_model(name: str, loss: str, target: str = "synth", tc: TrainConfig = budget) -> dict:
         def fn() -> dict:
-            m = P.fit(cfg, conf, s1["train"], s1["val"], loss, tc, target=target)
+            m = P.fit(cfg, conf, s1["train"], s1["val"], loss, tc, target=target, face=face)
             save_model(name, m)
             val = P.predictions(m, s1["val"])
             test = P.predictions(m, s1_test)
@@ -220,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         def fn() -> dict:
             c = conf_
             tr, va, te = sets["train"], sets["val"], ms_test
-            m = P.fit(cfg, c, tr, va, loss, tc, net=net)
+            m = P.fit(cfg, c, tr, va, loss, tc, net=net, face=face)
             save_model(name, m)
             val = P.predictions(m, va)
             test = P.predictions(m, te)

@@ -47,7 +47,8 @@ class PipelineConfig:
 
     conf: dict = field(default_factory=lambda: dict(window=33, left=16, right=16, k_vb=3, stride=3))
     stage_a: StageAConfig = field(default_factory=StageAConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
+    #: The shipped default's schedule: 8 epochs of 60,000 windows.
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=8, windows_per_epoch=60_000))
     augment_copies: int = 1
     seed: int = 0
     #: Impose the articulatory prior (stage_a.ArticulatoryPrior) on stage B's targets.
@@ -556,7 +557,9 @@ def _save_result(name: str, res: dict) -> None:
 # ---------------------------------------------------------- the default
 
 
-DEFAULT_LOSS = "co:2,5,9@0.1"   # CO over the three mouth modes {a(2), a(5), a(9)}
+#: CO over the three mouth modes {a(2), a(5), a(9)}, plus the closure term on
+#: the mouth opening (losses.closure_loss, weight 4): issue 10's real voices.
+DEFAULT_LOSS = "co:2,5,9@0.1+close:4"
 MSE_LOSS = "mse"
 
 
