@@ -273,6 +273,42 @@ def test_bad_companion_files(cli_env: dict, models: ModelSet, wav: Path, tmp_pat
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cut.onnx", "face.npz", "talk.wav"]
 
 
+def _export(tmp_path: Path, name: str, **kw) -> Path:
+    from avanim_train.onnx_export import export_onnx
+    from avanim_train.randmodel import random_model
+
+    base = dict(hidden1=32, hidden2=32, dense=64, n_aam=20, seed=7)
+    base.update(kw)
+    path = tmp_path / name
+    export_onnx(random_model(**base), path)
+    return path
+
+
+def test_mismatched_onnx_export_is_refused(cli_env: dict, models: ModelSet, wav: Path, tmp_path: Path) -> None:
+    """An .onnx that is not the export of the .avm (read from the graph: LSTM
+    hidden sizes, dense width, AAM outputs) is refused before anything is written."""
+    out = tmp_path / "o.csv"
+    cases = [(_export(tmp_path, "wide.onnx", hidden1=48, hidden2=48), ("hidden 48/48/48", "hidden 32/32/32")),
+             (_export(tmp_path, "dense.onnx", dense=96), ("dense 96", "dense 64")),
+             (_export(tmp_path, "aam.onnx", n_aam=12), ("12 AAM outputs", "20 AAM outputs"))]
+    for onnx, words in cases:
+        proc = run_cli(cli_env, "animate", str(wav), "--csv", str(out), "--model", str(models.float_avm),
+                       "--backend", "onnx", "--onnx", str(onnx))
+        _one_line_error(proc, onnx.name, "float.avm", "not the export of this .avm", *words)
+        assert not out.exists()
+    # the matching export is still taken
+    proc = run_cli(cli_env, "animate", str(wav), "--csv", str(out), "--model", str(models.float_avm),
+                   "--backend", "onnx", "--onnx", str(models.dir / "float.onnx"))
+    assert proc.returncode == 0, proc.stderr
+    large, default = REPO / "models" / "large.onnx", REPO / "models" / "default.avm"
+    if large.is_file() and default.is_file():  # the shipped pair of issue 13
+        out.unlink()
+        proc = run_cli(cli_env, "animate", str(wav), "--csv", str(out), "--model", str(default),
+                       "--backend", "onnx", "--onnx", str(large))
+        _one_line_error(proc, "large.onnx", "default.avm", "not the export of this .avm", "hidden 128/128/128")
+        assert not out.exists()
+
+
 @pytest.mark.parametrize("args, words", [
     (["--baud", "99999999999"], ("--baud", "from 50 to 12000000")),
     (["--baud", "0"], ("--baud",)),

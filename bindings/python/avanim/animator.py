@@ -169,6 +169,9 @@ class Animator:
                     f"{self.model.path or 'a model given as bytes'}; pass onnx_model=PATH (--onnx PATH)")
             if not path.is_file():
                 raise ModelNotFoundError(f"ONNX model {path} does not exist")
+            from .onnx_backend import check_export
+
+            check_export(self.model, path)  # before any output exists: a mismatched export is refused
             self._onnx_path = path
         self._onnx = None
         self._c: dict[int, CAnimator] = {}  # C animators by input rate (model rate, 3x)

@@ -23,7 +23,210 @@ from .frames import Frames
 from .mfcc import MfccConfig, StreamingMfcc
 from .model import Model
 
-__all__ = ["OnnxEngine", "synthesize"]
+__all__ = ["OnnxEngine", "synthesize", "check_export", "read_graph_shapes"]
+
+#: An .onnx larger than this is not the export of an .avm (the format caps
+#: a model at 4 GiB, its float export at about four times the int8 weights).
+MAX_ONNX_BYTES = 1 << 32
+
+
+class _Unparsable(ValueError):
+    pass
+
+
+def _varint(buf: memoryview, i: int, end: int) -> tuple[int, int]:
+    out = shift = 0
+    while True:
+        if i >= end or shift > 63:
+            raise _Unparsable("bad varint")
+        b = buf[i]
+        i += 1
+        out |= (b & 0x7F) << shift
+        if b < 0x80:
+            return out, i
+        shift += 7
+
+
+def _fields(buf: memoryview, start: int, end: int):
+    """(field number, wire type, value) of one protobuf message: an int for
+    varints and fixed-width fields, a (start, end) span for length-delimited
+    ones (sub-messages, strings, packed arrays; never copied)."""
+    i = start
+    while i < end:
+        key, i = _varint(buf, i, end)
+        field, wire = key >> 3, key & 7
+        if wire == 0:
+            value, i = _varint(buf, i, end)
+        elif wire == 1:
+            if i + 8 > end:
+                raise _Unparsable("truncated")
+            value, i = int.from_bytes(buf[i:i + 8], "little"), i + 8
+        elif wire == 5:
+            if i + 4 > end:
+                raise _Unparsable("truncated")
+            value, i = int.from_bytes(buf[i:i + 4], "little"), i + 4
+        elif wire == 2:
+            n, i = _varint(buf, i, end)
+            if i + n > end:
+                raise _Unparsable("truncated")
+            value, i = (i, i + n), i + n
+        else:
+            raise _Unparsable(f"wire type {wire}")
+        if field == 0:
+            raise _Unparsable("field 0")
+        yield field, wire, value
+
+
+def _int64(v: int) -> int:
+    return v - (1 << 64) if v >= 1 << 63 else v
+
+
+def _text(buf: memoryview, span: tuple[int, int]) -> str:
+    return bytes(buf[span[0]:span[1]]).decode("utf-8", "replace")
+
+
+def _tensor_dims(buf: memoryview, span: tuple[int, int]) -> tuple[str, list[int]]:
+    """Name and dims of a TensorProto (dims = 1, name = 8; the data is skipped)."""
+    name, dims = "", []
+    for f, w, v in _fields(buf, *span):
+        if f == 1 and w == 0:
+            dims.append(_int64(v))
+        elif f == 1 and w == 2:  # packed
+            i, end = v
+            while i < end:
+                d, i = _varint(buf, i, end)
+                dims.append(_int64(d))
+        elif f == 8 and w == 2:
+            name = _text(buf, v)
+    return name, dims
+
+
+def _value_info_dims(buf: memoryview, span: tuple[int, int]) -> list[int | str]:
+    """The shape of a ValueInfoProto (type 2 -> tensor_type 1 -> shape 2 -> dim 1
+    -> dim_value 1 | dim_param 2)."""
+    def sub(span, field):
+        for f, w, v in _fields(buf, *span):
+            if f == field and w == 2:
+                return v
+        return None
+
+    t = sub(span, 2)
+    tensor = sub(t, 1) if t else None
+    shape = sub(tensor, 2) if tensor else None
+    if shape is None:
+        return []
+    dims: list[int | str] = []
+    for f, w, v in _fields(buf, *shape):
+        if f == 1 and w == 2:
+            d: int | str = "?"
+            for f2, w2, v2 in _fields(buf, *v):
+                if f2 == 1 and w2 == 0:
+                    d = _int64(v2)
+                elif f2 == 2 and w2 == 2:
+                    d = _text(buf, v2)
+            dims.append(d)
+    return dims
+
+
+def read_graph_shapes(path: str | os.PathLike) -> dict:
+    """What an .onnx file declares, read from its protobuf (no onnx package,
+    no weights decoded): ``input`` and ``output`` shapes, ``lstm`` (hidden
+    size of each LSTM node in graph order, from its ``hidden_size`` or its R
+    initializer) and ``gemm`` (output width of each Gemm node, from its
+    weight initializer and transB). Raises ValueError naming the file when
+    it does not parse as ONNX."""
+    path = Path(path)
+    size = os.stat(path).st_size
+    if size > MAX_ONNX_BYTES:
+        raise ValueError(f"{path} is not a readable ONNX model ({size} bytes: larger than the export of "
+                         "any .avm)")
+    data = memoryview(path.read_bytes())
+    try:
+        graph = None
+        for f, w, v in _fields(data, 0, len(data)):
+            if f == 7 and w == 2:
+                graph = v
+        if graph is None:
+            raise _Unparsable("no graph")
+        nodes, inits, inputs, outputs = [], {}, [], []
+        for f, w, v in _fields(data, *graph):
+            if w != 2:
+                continue
+            if f == 1:
+                node = {"inputs": [], "op": "", "attrs": {}}
+                for f2, w2, v2 in _fields(data, *v):
+                    if f2 == 1 and w2 == 2:
+                        node["inputs"].append(_text(data, v2))
+                    elif f2 == 4 and w2 == 2:
+                        node["op"] = _text(data, v2)
+                    elif f2 == 5 and w2 == 2:
+                        aname, ai = "", None
+                        for f3, w3, v3 in _fields(data, *v2):
+                            if f3 == 1 and w3 == 2:
+                                aname = _text(data, v3)
+                            elif f3 == 3 and w3 == 0:
+                                ai = _int64(v3)
+                        node["attrs"][aname] = ai
+                nodes.append(node)
+            elif f == 5:
+                name, dims = _tensor_dims(data, v)
+                inits[name] = dims
+            elif f == 11:
+                inputs.append(_value_info_dims(data, v))
+            elif f == 12:
+                outputs.append(_value_info_dims(data, v))
+    except _Unparsable:
+        raise ValueError(f"{path} is not a readable ONNX model (truncated or not ONNX: it does not parse)") from None
+    lstm, gemm = [], []
+    for node in nodes:
+        if node["op"] == "LSTM":
+            h = node["attrs"].get("hidden_size")
+            if h is None and len(node["inputs"]) > 2 and len(inits.get(node["inputs"][2], [])) == 3:
+                h = inits[node["inputs"][2]][2]
+            lstm.append(h)
+        elif node["op"] == "Gemm":
+            dims = inits.get(node["inputs"][1], []) if len(node["inputs"]) > 1 else []
+            width = None
+            if len(dims) == 2:
+                width = dims[0] if node["attrs"].get("transB") else dims[1]
+            gemm.append(width)
+    # graph inputs may list initializers too (older IR): keep the first real one
+    real_inputs = [d for d in inputs if d] or [[]]
+    return {"input": real_inputs[0], "output": outputs[0] if outputs else [], "lstm": lstm, "gemm": gemm}
+
+
+def check_export(model: Model, onnx_path: str | os.PathLike) -> None:
+    """Refuse an .onnx that is not the export of ``model``: its input window,
+    LSTM hidden sizes, dense width and AAM outputs (what the graph declares,
+    training/avanim_train/onnx_export.py) against the model's configuration.
+    Raises ValueError with one line naming both files."""
+    g = read_graph_shapes(onnx_path)
+    conf, ci = model.conf, model.c.info
+    h1, h2, dense = int(ci["hidden1"]), int(ci["hidden2"]), int(ci["dense"])
+    k_vb, n_aam = int(conf["k_vb"]), int(conf["n_aam"])
+    want_in = [1, int(conf["window"]), int(conf["n_ceps"])]
+    want_out = [1, k_vb, n_aam]
+    have_lstm = g["lstm"]
+    dense_have = g["gemm"][0] if g["gemm"] else None
+    out_have = g["gemm"][-1] if g["gemm"] else None
+    ok = (g["input"] == want_in and g["output"] == want_out and len(have_lstm) >= 2
+          and have_lstm[0] == h1 and all(h == h2 for h in have_lstm[1:])
+          and len(g["gemm"]) == 2 and dense_have == dense and out_have == k_vb * n_aam)
+    if ok:
+        return
+
+    def fmt(v):
+        return "?" if v is None else str(v)
+
+    lstm_txt = "/".join(fmt(h) for h in have_lstm) or "none"
+    out_dims = g["output"]
+    out_aam = out_dims[-1] if out_dims else (out_have // k_vb if isinstance(out_have, int) else None)
+    win = g["input"][1] if len(g["input"]) == 3 else None
+    name = model.path if model.path is not None else "the model"
+    raise ValueError(
+        f"{onnx_path}: the graph has window {fmt(win)}, LSTM hidden {lstm_txt}, dense {fmt(dense_have)}, "
+        f"{fmt(out_aam)} AAM outputs; {name} has window {want_in[1]}, hidden {h1}/{h2}/{h2}, dense {dense}, "
+        f"{n_aam} AAM outputs: the .onnx is not the export of this .avm")
 
 
 def synthesize(model: Model, aam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
