@@ -309,6 +309,23 @@ def test_mismatched_onnx_export_is_refused(cli_env: dict, models: ModelSet, wav:
         assert not out.exists()
 
 
+@pytest.mark.parametrize("content, words", [
+    (b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 4, ("not UTF-8", "binary")),
+    (b"\0" * 64, ("NUL", "binary")),
+    (("a = " + "[" * 50000 + "]" * 50000 + "\n").encode(), ("nested too deeply",)),
+    (("a = " + "{b = " * 5000 + "1" + "}" * 5000 + "\n").encode(), ("nested too deeply",)),
+    (b"# a comment\n" * 200000, ("bytes", "not a channel map")),
+])
+def test_binary_or_deep_map_names_the_file(cli_env: dict, models: ModelSet, wav: Path, tmp_path: Path,
+                                           content: bytes, words: tuple) -> None:
+    bad = tmp_path / "puppet.toml"
+    bad.write_bytes(content)
+    proc = run_cli(cli_env, "stream", str(wav), "--port", "/dev/null-port", "--protocol", "maestro",
+                   "--model", str(models.int8_avm), "--map", str(bad))
+    err = _one_line_error(proc, str(bad), *words)
+    assert "codec" not in err and "recursion" not in err
+
+
 @pytest.mark.parametrize("args, words", [
     (["--baud", "99999999999"], ("--baud", "from 50 to 12000000")),
     (["--baud", "0"], ("--baud",)),

@@ -183,6 +183,10 @@ def _default_channels(protocol: str) -> list[Channel]:
             Channel("mouth_width", 1, (0.0, 255.0), name="width")]
 
 
+#: A channel map larger than this is refused unread (a real one is a few kB).
+MAX_MAP_BYTES = 1 << 20
+
+
 @dataclass
 class ChannelMap:
     """A parsed channel map (not yet checked against a model or a device:
@@ -224,11 +228,26 @@ class ChannelMap:
         path = Path(path)
         if not path.is_file():
             raise ChannelMapError(f"channel map {path} does not exist")
+        size = path.stat().st_size
+        if size > MAX_MAP_BYTES:
+            raise ChannelMapError(f"{path}: {size} bytes, not a channel map (a TOML map is a few kB; "
+                                  f"at most {MAX_MAP_BYTES} bytes)")
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_MAP_BYTES + 1)
         try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ChannelMapError(f"{path}: not a TOML channel map: not UTF-8 text (byte 0x{raw[exc.start]:02x} "
+                                  f"at offset {exc.start}; a binary file?)") from None
+        if "\0" in text:
+            raise ChannelMapError(f"{path}: not a TOML channel map: it holds NUL bytes (a binary file?)")
+        try:
+            data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ChannelMapError(f"{path}: not valid TOML ({exc})") from None
+        except RecursionError:
+            raise ChannelMapError(f"{path}: not a usable channel map: arrays or tables nested too deeply "
+                                  "(a map is flat: top-level keys, [target] and [[channel]] tables)") from None
         return cls.from_dict(data, protocol, path)
 
     @classmethod
