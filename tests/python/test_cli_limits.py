@@ -241,6 +241,63 @@ def test_truncated_wav_warns_and_strict_refuses(cli_env: dict, models: ModelSet,
     assert proc.returncode == 0 and "warning" not in proc.stderr, proc.stderr
 
 
+# ------------------------------------------------------------ resources
+
+
+_PLOT_SCRIPT = r"""
+import sys, numpy as np, matplotlib
+matplotlib.use("Agg")
+from matplotlib.figure import Figure
+from avanim.frames import Frames
+from avanim.render import ControlTrack, Envelope, plot_summary
+
+hours, out = float(sys.argv[1]), sys.argv[2]
+drawn = []
+save = Figure.savefig
+def counting_savefig(fig, *a, **k):  # every point handed to matplotlib
+    for ax in fig.axes:
+        drawn.extend(len(line.get_xdata()) for line in ax.get_lines())
+        drawn.extend(sum(len(p.vertices) for p in c.get_paths()) for c in ax.collections)
+    return save(fig, *a, **k)
+Figure.savefig = counting_savefig
+
+fps, rate = 100.0 / 3.0, 8000
+n = int(hours * 3600 * fps)
+env, track = Envelope(), ControlTrack()
+rng = np.random.default_rng(0)
+for start in range(0, n, 20000):  # ten minutes of frames a block, 30 s of audio
+    idx = np.arange(start, min(n, start + 20000))
+    ctl = rng.uniform(0.2, 0.4, (len(idx), 3)).astype(np.float32)
+    if start <= n // 2 < start + len(idx):
+        ctl[n // 2 - start] = (0.95, 0.9, 0.85)  # one frame: must survive the decimation
+    track.add_frames(Frames(idx, idx / fps, np.zeros((len(idx), 0), np.float32),
+                            np.zeros((len(idx), 0, 2), np.float32), ctl))
+for _ in range(int(hours * 3600 / 30)):
+    env.add(rng.uniform(-0.5, 0.5, 30 * rate).astype(np.float32), rate)
+t, lo, hi = track.arrays()
+kept = len(track.points()[0])
+plot_summary(out, env, track, title="long")
+print(n, kept, len(env.arrays()[0]), sum(drawn), hi[:, 0].max(), t[-1])
+"""
+
+
+def test_plot_of_long_audio_is_decimated(cli_env: dict, tmp_path: Path) -> None:
+    """--plot keeps min and max per column, not every frame: ten hours of
+    frames (1.2 million) and one hour of audio end up as a few thousand
+    points, with a one-frame peak kept."""
+    png = tmp_path / "long.png"
+    proc = subprocess.run([sys.executable, "-c", _PLOT_SCRIPT, "10", str(png)], capture_output=True, text=True,
+                          env=cli_env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    n, kept, env_cols, drawn, peak, last = proc.stdout.split()
+    assert int(n) == 1_200_000
+    assert int(kept) <= 2 * 2048 and int(env_cols) <= 2048
+    assert int(drawn) <= 4 * 2 * 2048 + 2 * 2048 + 64  # three lines + mouth_open + the waveform band
+    assert float(peak) == pytest.approx(0.95)
+    assert float(last) > 9.9 * 3600  # the whole length, not the start
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 # ------------------------------------------------------------ messages
 
 

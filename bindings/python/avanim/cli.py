@@ -113,7 +113,6 @@ def _nonnegative_seconds(text: str) -> float:
 def _animate(args: argparse.Namespace) -> int:
     from .animator import Animator
     from .audio import AudioReader
-    from .frames import Frames
     from .outputs import AtomicOutputs, CsvWriter
 
     from .outputs import is_special, output_path
@@ -133,7 +132,6 @@ def _animate(args: argparse.Namespace) -> int:
         if args.strict:
             raise AudioError(f"{short}; refused with --strict")
         print(f"avanim: warning: {short}", file=sys.stderr)
-    light: list[Frames] = []  # times and controls only, for the plot
     rows = 0
     t_anim = 0.0
     t0 = time.perf_counter()
@@ -155,9 +153,10 @@ def _animate(args: argparse.Namespace) -> int:
                                      args.input, duration, appearance)
             envelope = None
             if args.plot:
-                from .render import Envelope
+                from .render import ControlTrack, Envelope
 
-                envelope = Envelope()
+                envelope = Envelope()  # both decimated: bounded memory whatever the length
+                track = ControlTrack()
             from tqdm import tqdm
 
             show = (not args.quiet and not args.no_progress and duration >= PROGRESS_MIN_S
@@ -179,7 +178,7 @@ def _animate(args: argparse.Namespace) -> int:
                         video.add(f)
                     if envelope is not None:
                         envelope.add(chunk.audio, chunk.sample_rate)
-                        light.append(Frames(f.index, f.time_s, f.aam[:, :0], f.landmarks[:, :0], f.controls))
+                        track.add_frames(f)
                     bar.update(round(len(chunk.audio) / chunk.sample_rate, 1))
             if csv_fh is not None:
                 csv_fh.close()
@@ -190,7 +189,7 @@ def _animate(args: argparse.Namespace) -> int:
             if envelope is not None:
                 from .render import plot_summary
 
-                plot_summary(outputs.add(args.plot), envelope, Frames.concatenate(light, 0, 0),
+                plot_summary(outputs.add(args.plot), envelope, track,
                              title=f"{Path(args.input).name}  ({anim.model.path.name if anim.model.path else 'model'})")
         except BaseException as exc:
             if csv_fh is not None:

@@ -29,7 +29,8 @@ import numpy as np
 from .frames import Frames
 
 __all__ = ["FaceRenderer", "Appearance", "warp_piecewise_affine", "StripPlot", "VideoWriter",
-           "plot_summary", "load_appearance", "similarity_fit", "Envelope"]
+           "plot_summary", "load_appearance", "similarity_fit", "Envelope", "MinMaxBins",
+           "ControlTrack"]
 
 JAW = list(range(0, 9))
 NOSE = list(range(9, 14))
@@ -372,45 +373,127 @@ class VideoWriter:
         _LIVE.discard(self._proc)
 
 
-class Envelope:
-    """A bounded-memory picture of a long waveform: min and max per bin of
-    ``bin_s`` seconds (the plot's waveform)."""
+class MinMaxBins:
+    """Min and max per time column of ``n_series`` values, in at most
+    ``max_bins`` columns whatever the length of the input (bounded memory
+    and a bounded plot): columns start ``width`` seconds wide, and when a
+    time falls beyond the last one, neighbouring columns are merged in pairs
+    (the width doubles). Extremes survive: a one-frame spike stays in the
+    column that holds it. Times are seconds from 0, added in any order."""
 
-    def __init__(self, bin_s: float = 0.01):
+    def __init__(self, n_series: int = 1, width: float = 0.01, max_bins: int = 2048):
+        if max_bins < 2 or max_bins % 2:
+            raise ValueError("max_bins must be even and at least 2")
+        self.width = float(width)
+        self.max_bins = int(max_bins)
+        self.lo = np.full((max_bins, n_series), np.inf)
+        self.hi = np.full((max_bins, n_series), -np.inf)
+        self.count = np.zeros(max_bins, np.int64)
+
+    def _coarsen(self) -> None:
+        h = self.max_bins // 2
+        k = self.lo.shape[1]
+        self.lo[:h] = self.lo.reshape(h, 2, k).min(axis=1)
+        self.hi[:h] = self.hi.reshape(h, 2, k).max(axis=1)
+        self.count[:h] = self.count.reshape(h, 2).sum(axis=1)
+        self.lo[h:], self.hi[h:], self.count[h:] = np.inf, -np.inf, 0
+        self.width *= 2
+
+    def add(self, t: np.ndarray, lo: np.ndarray, hi: np.ndarray | None = None) -> None:
+        """Values ``lo`` (n, n_series) at times ``t`` (n,); ``hi`` when each
+        entry is already a range (default: the values themselves)."""
+        t = np.asarray(t, np.float64).reshape(-1)
+        if not len(t):
+            return
+        lo = np.asarray(lo, np.float64).reshape(len(t), -1)
+        hi = lo if hi is None else np.asarray(hi, np.float64).reshape(len(t), -1)
+        t = np.maximum(np.nan_to_num(t, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
+        while t.max() >= self.width * self.max_bins:
+            self._coarsen()
+        idx = np.minimum((t / self.width).astype(np.int64), self.max_bins - 1)
+        np.minimum.at(self.lo, idx, lo)
+        np.maximum.at(self.hi, idx, hi)
+        np.add.at(self.count, idx, 1)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(start time of each non-empty column, min (m, n_series), max)."""
+        used = np.nonzero(self.count)[0]
+        return used * self.width, self.lo[used], self.hi[used]
+
+    def points(self) -> tuple[np.ndarray, np.ndarray]:
+        """The polyline to draw: per column its min then its max (one point
+        where the column holds one value): at most 2 * max_bins points."""
+        used = np.nonzero(self.count)[0]
+        t = used * self.width
+        pair = np.stack([self.lo[used], self.hi[used]], axis=1)  # (m, 2, k)
+        keep = np.ones((len(used), 2), bool)
+        keep[:, 1] = self.count[used] > 1
+        return np.repeat(t, keep.sum(axis=1)), pair[keep]
+
+
+class Envelope:
+    """A bounded-memory picture of a long waveform: min and max per column
+    (bins of ``bin_s`` seconds to start with, merged in pairs to stay within
+    ``max_bins`` columns: :class:`MinMaxBins`)."""
+
+    def __init__(self, bin_s: float = 0.01, max_bins: int = 2048):
         self.bin_s = bin_s
-        self._lo: list[np.ndarray] = []
-        self._hi: list[np.ndarray] = []
+        self.bins = MinMaxBins(1, bin_s, max_bins)
         self._rest = np.zeros(0, np.float32)
         self._rate = 0
+        self._done = 0  # samples already binned
+
+    def _bin(self, x: np.ndarray, n: int) -> None:
+        k = len(x) // n if len(x) >= n else 1
+        b = x[:k * n].reshape(k, n) if len(x) >= n else x.reshape(1, -1)
+        t = (self._done + np.arange(k) * n) / self._rate
+        self.bins.add(t, b.min(axis=1), b.max(axis=1))
+        self._done += b.size
 
     def add(self, x: np.ndarray, rate: int) -> None:
         self._rate = rate
         n = max(1, int(round(self.bin_s * rate)))
-        x = np.concatenate([self._rest, np.asarray(x, np.float32)])
+        x = np.concatenate([self._rest, np.asarray(x, np.float32).reshape(-1)])
         k = len(x) // n
         if k:
-            b = x[:k * n].reshape(k, n)
-            self._lo.append(b.min(1))
-            self._hi.append(b.max(1))
+            self._bin(x[:k * n], n)
         self._rest = x[k * n:]
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(time of each bin, min, max)."""
-        lo = list(self._lo) + ([self._rest.min(keepdims=True)] if len(self._rest) else [])
-        hi = list(self._hi) + ([self._rest.max(keepdims=True)] if len(self._rest) else [])
-        if not lo:
-            return np.zeros(0), np.zeros(0), np.zeros(0)
-        lo_a, hi_a = np.concatenate(lo), np.concatenate(hi)
-        return np.arange(len(lo_a)) * self.bin_s, lo_a, hi_a
+        """(time of each column, min, max), the samples not yet in a full bin included."""
+        if len(self._rest):
+            self._bin(self._rest, len(self._rest))
+            self._rest = np.zeros(0, np.float32)
+        t, lo, hi = self.bins.arrays()
+        return t, lo[:, 0], hi[:, 0]
 
 
-def plot_summary(path: str | os.PathLike, envelope: Envelope, frames: Frames, title: str = "") -> None:
-    """PNG: the waveform, mouth_open, and the three controls over time."""
+class ControlTrack(MinMaxBins):
+    """The three controls of a stream of frames, decimated for the plot
+    (:class:`MinMaxBins`): ``add(frames)`` keeps at most ``max_bins`` columns."""
+
+    def __init__(self, width: float = 0.01, max_bins: int = 2048):
+        super().__init__(3, width, max_bins)
+
+    def add_frames(self, frames: Frames) -> None:
+        self.add(frames.time_s, frames.controls)
+
+
+def plot_summary(path: str | os.PathLike, envelope: Envelope, frames: Frames | ControlTrack,
+                 title: str = "") -> None:
+    """PNG: the waveform, mouth_open, and the three controls over time.
+    What is drawn is decimated (min and max per column) whatever the length."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    if isinstance(frames, ControlTrack):
+        track = frames
+    else:
+        track = ControlTrack()
+        track.add_frames(frames)
+    ft, fv = track.points()
     t, lo, hi = envelope.arrays()
     fig, axes = plt.subplots(3, 1, figsize=(11, 7), sharex=True, constrained_layout=True)
     ax = axes[0]
@@ -420,14 +503,14 @@ def plot_summary(path: str | os.PathLike, envelope: Envelope, frames: Frames, ti
     if title:
         ax.set_title(title)
     ax = axes[1]
-    ax.plot(frames.time_s, frames.mouth_open, color="#c44e52", linewidth=1.4)
+    ax.plot(ft, fv[:, 0], color="#c44e52", linewidth=1.4)
     ax.set_ylabel("mouth_open")
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
     ax = axes[2]
     for k, (name, color) in enumerate((("mouth_open", "#c44e52"), ("mouth_width", "#55a868"),
                                        ("jaw_open", "#8172b2"))):
-        ax.plot(frames.time_s, frames.controls[:, k], label=name, color=color, linewidth=1.1)
+        ax.plot(ft, fv[:, k], label=name, color=color, linewidth=1.1)
     ax.set_ylabel("controls")
     ax.set_xlabel("time (s)")
     ax.legend(loc="upper right", ncol=3, fontsize=8)
