@@ -241,6 +241,30 @@ def test_truncated_wav_warns_and_strict_refuses(cli_env: dict, models: ModelSet,
     assert proc.returncode == 0 and "warning" not in proc.stderr, proc.stderr
 
 
+def test_piped_input_says_it_must_be_a_seekable_file(cli_env: dict, models: ModelSet, wav: Path,
+                                                     tmp_path: Path) -> None:
+    out = tmp_path / "o.csv"
+    for src in ("/dev/stdin", "-fifo"):
+        arg = src
+        if src == "-fifo":
+            arg = str(tmp_path / "in.fifo")
+            os.mkfifo(arg)
+        with open(wav, "rb") as fh:
+            feeder = subprocess.Popen(["cat"], stdin=fh, stdout=subprocess.PIPE)
+            proc = subprocess.run([sys.executable, "-m", "avanim", "animate", arg, "--csv", str(out), "--model",
+                                   str(models.int8_avm)], stdin=feeder.stdout, capture_output=True, text=True,
+                                  env=cli_env, timeout=60, cwd=REPO)
+            feeder.stdout.close()
+            feeder.kill()
+            feeder.wait()
+        err = _one_line_error(proc, arg, "pipe", "seekable")
+        assert "0 bytes" not in err and "empty" not in err
+        assert not out.exists()
+    proc = run_cli(cli_env, "stream", "/dev/stdin", "--port", "/dev/null-port", "--protocol", "maestro",
+                   "--model", str(models.int8_avm))
+    assert "0 bytes" not in proc.stderr and "Traceback" not in proc.stderr and proc.returncode != 0
+
+
 # ------------------------------------------------------------ resources
 
 

@@ -4,6 +4,7 @@ of any sample format (8/16/24/32-bit integer, float), any channel count."""
 from __future__ import annotations
 
 import os
+import stat
 import struct
 from collections.abc import Iterator
 from pathlib import Path
@@ -61,6 +62,13 @@ class AudioReader:
             raise FileNotFoundError(f"audio file {self.path} does not exist")
         if self.path.is_dir():
             raise AudioError(f"{self.path} is a folder, not an audio file")
+        mode = self.path.stat().st_mode
+        if not stat.S_ISREG(mode):
+            kind = ("a pipe (FIFO)" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else
+                    "a terminal or character device" if stat.S_ISCHR(mode) else
+                    "a block device" if stat.S_ISBLK(mode) else "not a regular file")
+            raise AudioError(f"audio input {self.path} is {kind}: the input must be a seekable sound file "
+                             "(it is read more than once); save the stream to a file first (... > talk.wav)")
         if self.path.stat().st_size == 0:
             raise AudioError(f"audio file {self.path} is empty (0 bytes)")
         try:
