@@ -388,6 +388,11 @@ def test_mismatched_onnx_export_is_refused(cli_env: dict, models: ModelSet, wav:
                        "--backend", "onnx", "--onnx", str(large))
         _one_line_error(proc, "large.onnx", "default.avm", "not the export of this .avm", "hidden 128/128/128")
         assert not out.exists()
+    # an --onnx the C core would silently not use is refused too
+    proc = run_cli(cli_env, "animate", str(wav), "--csv", str(out), "--model", str(models.float_avm),
+                   "--onnx", str(models.dir / "float.onnx"))
+    _one_line_error(proc, "float.onnx", "--backend onnx")
+    assert not out.exists()
 
 
 @pytest.mark.parametrize("content, words", [

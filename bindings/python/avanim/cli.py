@@ -119,6 +119,8 @@ def _animate(args: argparse.Namespace) -> int:
 
     if not (args.csv or args.video or args.plot):
         raise ValueError("nothing to write: give --csv, --video and/or --plot")
+    if args.onnx and args.backend != "onnx":
+        raise ValueError(f"--onnx {args.onnx} is only used with --backend onnx (the C core runs {args.model or 'the model'})")
     wanted = [(flag, p) for flag, p in (("--csv", args.csv), ("--video", args.video), ("--plot", args.plot)) if p]
     inputs = [("input", args.input)] + [(what, p) for what, p in (("model", args.model), ("face model", args.face),
                                                                    ("ONNX model", args.onnx)) if p]
