@@ -81,18 +81,26 @@ test-py: venv all $(CHELPERS) $(patsubst libavanim/tools/%.c,$(BUILD)/san/tools/
 	PYTHONPATH=training $(VPY) -m pytest -q tests/python
 
 fuzz: $(BUILD)/fuzz/fuzz_model $(BUILD)/san/make_seed  ## bounded libFuzzer run of the model parser
-	@mkdir -p $(BUILD)/fuzz/corpus $(BUILD)/fuzz/seeds
+	@mkdir -p $(BUILD)/fuzz/seeds
 	$(BUILD)/san/make_seed $(BUILD)/fuzz/seeds
-	$(BUILD)/fuzz/fuzz_model -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048 \
-	    -print_final_stats=1 $(BUILD)/fuzz/corpus $(BUILD)/fuzz/seeds > $(BUILD)/fuzz/log.txt 2>&1 \
-	    || { tail -n 40 $(BUILD)/fuzz/log.txt; exit 1; }
-	@grep -E 'stat::number_of_executed_units|Done' $(BUILD)/fuzz/log.txt | tr '\n' ' '; echo
-	@echo "fuzz_model: 1 passed, 0 failed"
+	$(call fuzz_run,$(BUILD)/fuzz/fuzz_model,fuzz_model,$(FUZZ_SECONDS),$(BUILD)/fuzz/seeds)
 
 $(BUILD)/fuzz/fuzz_model: tests/fuzz/fuzz_model.c $(CORE_SRC) $(CORE_HDR)
 	@mkdir -p $(@D)
 	clang $(WARN) $(INC) -O1 -g -fsanitize=fuzzer,address,undefined \
 	    -fno-sanitize-recover=all tests/fuzz/fuzz_model.c $(CORE_SRC) -lm -o $@
+
+# A bounded libFuzzer run: $(call fuzz_run,BINARY,NAME,SECONDS,SEED_DIR) runs
+# BINARY for SECONDS over build/fuzz/NAME_corpus and SEED_DIR, keeps its log
+# in build/fuzz/NAME_log.txt (printed on failure) and prints the summary line.
+define fuzz_run
+	@mkdir -p $(BUILD)/fuzz/$(2)_corpus
+	$(1) -max_total_time=$(3) -rss_limit_mb=2048 -artifact_prefix=$(BUILD)/fuzz/$(2)_ \
+	    -print_final_stats=1 $(BUILD)/fuzz/$(2)_corpus $(4) > $(BUILD)/fuzz/$(2)_log.txt 2>&1 \
+	    || { tail -n 40 $(BUILD)/fuzz/$(2)_log.txt; exit 1; }
+	@grep -E 'stat::number_of_executed_units|Done' $(BUILD)/fuzz/$(2)_log.txt | tr '\n' ' '; echo
+	@echo "$(2): 1 passed, 0 failed"
+endef
 
 # Feature areas add their own targets in mk/*.mk and append to TEST_EXTRA,
 # FUZZ_TARGETS and BENCH_EXTRA.

@@ -49,13 +49,8 @@ $(BUILD)/fuzz/proto_seed: tests/fuzz/proto_seed.c $(BUILD)/libavanim_san.a
 	$(CC) $(CFLAGS_SAN) $< $(BUILD)/libavanim_san.a -lm -o $@
 
 fuzz-proto: $(BUILD)/fuzz/fuzz_proto $(BUILD)/fuzz/proto_seed  ## bounded libFuzzer run of the protocol decoder and map
-	@mkdir -p $(BUILD)/fuzz/proto_corpus $(BUILD)/fuzz/proto_seeds
+	@mkdir -p $(BUILD)/fuzz/proto_seeds
 	$(BUILD)/fuzz/proto_seed $(BUILD)/fuzz/proto_seeds
-	$(BUILD)/fuzz/fuzz_proto -max_total_time=$(FUZZ_PROTO_SECONDS) -rss_limit_mb=2048 \
-	    -artifact_prefix=$(BUILD)/fuzz/proto_ -print_final_stats=1 \
-	    $(BUILD)/fuzz/proto_corpus $(BUILD)/fuzz/proto_seeds > $(BUILD)/fuzz/proto_log.txt 2>&1 \
-	    || { tail -n 40 $(BUILD)/fuzz/proto_log.txt; exit 1; }
-	@grep -E 'stat::number_of_executed_units|Done' $(BUILD)/fuzz/proto_log.txt | tr '\n' ' '; echo
-	@echo "fuzz_proto: 1 passed, 0 failed"
+	$(call fuzz_run,$(BUILD)/fuzz/fuzz_proto,fuzz_proto,$(FUZZ_PROTO_SECONDS),$(BUILD)/fuzz/proto_seeds)
 
 TEST_EXTRA += test-firmware fuzz-proto

@@ -55,6 +55,17 @@ static void make_signal(float *x, uint32_t n, uint32_t rate)
     }
 }
 
+/* The test signal as int16 and as the float the int16 decodes to, so that
+ * the s16 and f32 paths see the same samples. */
+static void make_signal16(float *x, int16_t *x16, uint32_t n, uint32_t rate)
+{
+    make_signal(x, n, rate);
+    for (uint32_t i = 0; i < n; i++) {
+        x16[i] = (int16_t)lrintf(x[i] * 32767.0f);
+        x[i] = (float)x16[i] / 32768.0f;
+    }
+}
+
 /* Run the signal in chunks of `chunk` samples (max_frames per call), flush,
  * return the number of frames written into out. */
 static size_t run(avanim_animator *a, const float *x, uint32_t n, uint32_t chunk,
@@ -224,11 +235,7 @@ static void test_s16(void)
     CHECK_EQ_INT(load(&s), AVANIM_OK);
     size_t need = avanim_animator_get_size(model());
     CHECK_EQ_INT(avanim_animator_init(anim_mem.b, need, model(), NULL), AVANIM_OK);
-    make_signal(sig, NSIG, SR);
-    for (uint32_t i = 0; i < NSIG; i++) {
-        sig16[i] = (int16_t)lrintf(sig[i] * 32767.0f);
-        sig[i] = (float)sig16[i] / 32768.0f;
-    }
+    make_signal16(sig, sig16, NSIG, SR);
     size_t n1 = run(anim(), sig, NSIG, NSIG, MAXF, fa);
     size_t used, got, more;
     CHECK_EQ_INT(avanim_animator_reset(anim()), AVANIM_OK);
@@ -324,11 +331,7 @@ static void test_misaligned(void)
     CHECK_EQ_INT(load(&s), AVANIM_OK);
     const size_t need = avanim_animator_get_size(model());
     CHECK_EQ_INT(avanim_animator_init(anim_mem.b, need, model(), NULL), AVANIM_OK);
-    make_signal(sig, MIS_N, SR);
-    for (uint32_t i = 0; i < MIS_N; i++) {
-        sig16[i] = (int16_t)lrintf(sig[i] * 32767.0f);
-        sig[i] = (float)sig16[i] / 32768.0f;
-    }
+    make_signal16(sig, sig16, MIS_N, SR);
     size_t want = run(anim(), sig, MIS_N, MIS_N, MAXF, fa);
     CHECK(want > 0 && want < 200);
 
