@@ -80,6 +80,13 @@ class FaceModel:
     def landmarks(self, a: np.ndarray) -> np.ndarray:
         return a @ self.basis.T + self.mean
 
+    def mouth_rows(self) -> np.ndarray:
+        """(4, 1 + D): the mean and basis rows of x_p, y_p, x_q, y_q of the
+        mouth_open control's landmark pair (what MouthOpening and the prior need)."""
+        c = self.controls[0]
+        rows = np.concatenate([self.mean[:, None], self.basis], axis=1)
+        return rows[[2 * c.p, 2 * c.p + 1, 2 * c.q, 2 * c.q + 1]]
+
     def avm_aam(self) -> Aam:
         return Aam(mean=self.mean.astype(np.float32), basis=self.basis.astype(np.float32),
                    controls=list(self.controls))
@@ -179,10 +186,8 @@ def load_prior(face: FaceModel, gate: tuple[float, float] = PRIOR_GATE) -> Artic
     tight = d_closed_a <= np.median(d_closed_a)
     rest_v, rest_d = _s1_rest_frames(face, train_ids)
     shut = rest_d <= np.percentile(rest_d, 50)
-    rows = np.concatenate([face.mean[:, None], face.basis], axis=1)
-    mouth_rows = rows[[2 * c.p, 2 * c.p + 1, 2 * c.q, 2 * c.q + 1]]
     prior = ArticulatoryPrior(closed=closed_a[tight].mean(0), rest=rest_v[shut].mean(0),
-                              mouth_rows=mouth_rows, mouth_range=(c.lo, c.hi), gate=gate)
+                              mouth_rows=face.mouth_rows(), mouth_range=(c.lo, c.hi), gate=gate)
     log.info("articulatory prior: closed pose from %d closures, rest pose from %d pause frames",
              int(tight.sum()), int(shut.sum()))
     return prior
@@ -455,8 +460,7 @@ def fit(cfg: PipelineConfig, conf: Conf, train_utts: list[Utt], val_utts: list[U
         if face is None:
             raise ValueError(f"{loss_spec!r}: the closure term needs the face model")
         c = face.controls[0]
-        rows = np.concatenate([face.mean[:, None], face.basis], axis=1)[[2 * c.p, 2 * c.p + 1, 2 * c.q, 2 * c.q + 1]]
-        mouth = MouthOpening(rows, c.lo, c.hi, t_mean, t_std)
+        mouth = MouthOpening(face.mouth_rows(), c.lo, c.hi, t_mean, t_std)
 
     def loss_fn(y: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         loss = perceptual(-y, -p)
