@@ -1,6 +1,8 @@
 /*
- * kernel_check: the SMLAD kernels of libavanim/src/kernels.c (av_gemv_s8s16
- * and av_gemv2_s8s16) against a naive int64 loop, on the Cortex-M under
+ * kernel_check: the SMLAD kernels of libavanim/src/kernels.c (av_gemv_s8s16,
+ * av_gemv2_s8s16 and their int16-stored twins av_gemv_s16s16 and
+ * av_gemv2_s16s16, given the weights at word-aligned and at odd addresses)
+ * against a naive int64 loop, on the Cortex-M under
  * QEMU: random and extreme values (weights -128 and 127, activations -32768
  * and 32767), row counts 0 .. 11 and up to 299, every column count up to
  * AV_KERNEL_MAX_COLS, strides above cols, with and without accumulation.
@@ -14,7 +16,8 @@
  *   qemu-system-arm -machine mps2-an500 -nographic \
  *       -semihosting-config enable=on,target=native -kernel build/kernel_check.elf
  *
- * It prints cases= and bad=, and exits with status 1 if any row differs.
+ * `make mcu-test` builds and runs it for each target. It prints cases= and
+ * bad=, and exits with status 1 if any row differs.
  */
 #include <stdint.h>
 
@@ -37,6 +40,8 @@ static uint32_t rnd(void)
 }
 
 static int8_t W[300 * 270];
+/* W as int16 (little-endian), from byte 0 or byte 1 of W16 */
+static unsigned char W16[2u * 300u * 270u + 8u] __attribute__((aligned(8)));
 static int16_t XA[AV_KERNEL_MAX_COLS], XB[AV_KERNEL_MAX_COLS];
 static int32_t YA[300], YB[300];
 static int64_t RA[300], RB[300];
@@ -50,13 +55,21 @@ static int16_t act(uint32_t mode)
 int main(void)
 {
     uint32_t bad = 0, cases = 0;
-    for (uint32_t it = 0; it < 4000; it++) {
+    for (uint32_t it = 0; it < 8000; it++) {
         uint32_t rows = rnd() % 12u, cols = rnd() % (AV_KERNEL_MAX_COLS + 1u);
         uint32_t stride = cols + rnd() % 5u, mode = rnd() % 3u, acc = rnd() & 1u, two = it & 1u;
+        const uint32_t wide = (it >> 1) & 1u, odd = wide && (it & 4u) && (rnd() & 1u);
+        if (wide && (it & 8u))
+            stride = cols + 2u * (rnd() % 3u); /* an even stride: the assembly path */
         if (it % 50u == 0)
             rows = 1u + rnd() % 299u;
         for (uint32_t i = 0; i < rows * stride; i++)
             W[i] = mode == 0 ? (int8_t)(rnd() & 0xffu) : mode == 1 ? -128 : ((rnd() & 1u) ? 127 : -128);
+        for (uint32_t i = 0; i < rows * stride; i++) {
+            const uint16_t v = (uint16_t)(int16_t)W[i];
+            W16[odd + 2u * i] = (unsigned char)(v & 0xffu);
+            W16[odd + 2u * i + 1u] = (unsigned char)(v >> 8);
+        }
         for (uint32_t c = 0; c < cols; c++) {
             XA[c] = act(mode);
             XB[c] = act(mode == 1 ? 0 : mode);
@@ -74,8 +87,12 @@ int main(void)
             RA[r] = sa;
             RB[r] = two ? sb : b0;
         }
-        if (two)
+        if (two && wide)
+            av_gemv2_s16s16(W16 + odd, rows, cols, stride, XA, XB, YA, YB, (int)acc);
+        else if (two)
             av_gemv2_s8s16(W, rows, cols, stride, XA, XB, YA, YB, (int)acc);
+        else if (wide)
+            av_gemv_s16s16(W16 + odd, rows, cols, stride, XA, YA, (int)acc);
         else
             av_gemv_s8s16(W, rows, cols, stride, XA, YA, (int)acc);
         for (uint32_t r = 0; r < rows; r++)

@@ -26,6 +26,9 @@ MCU_OPT   ?= -O2
 MCU_DEFS  ?=
 MCU_B     := $(BUILD)/mcu
 MCU_TARGETS ?= m7 m33
+# Layers whose int8 weights the firmware stores as int16 (empty: as in the file; an int8
+# model only: a float one is linked as it is).
+MCU_WIDEN ?= L1FW,L1BW,L2FW,L2BW
 # Per target: the CPU, the linker script, the QEMU board, the build folder.
 MCU_ARCH_m7  := -mcpu=cortex-m7 -mthumb -mfpu=$(MCU_FPU) -mfloat-abi=hard
 MCU_LD_m7    := mcu/mps2_an500.ld
@@ -60,7 +63,7 @@ TEST_EXTRA += mcu-test
 endif
 BENCH_EXTRA += mcu-bench
 
-.PHONY: mcu-test mcu-bench mcu-size mcu-build mcu-clean \
+.PHONY: mcu-test mcu-bench mcu-size mcu-build mcu-clean $(foreach t,$(MCU_TARGETS),mcu-kernel-check-$(t)) \
         $(foreach t,$(MCU_TARGETS),$(foreach n,$(MCU_NAMES),mcu-test-$(t)-$(n) mcu-bench-$(t)-$(n) \
                                                           mcu-size-$(t)-$(n)))
 
@@ -85,6 +88,17 @@ $(MCU_B_$(1))/harness/clip.c: $(MCU_CLIP) libavanim/tools/avm2c.py
 
 $(MCU_B_$(1))/harness/clip.o: $(MCU_B_$(1))/harness/clip.c
 	$(MCU_CC) $(call mcu_cflags,$(1)) -c $$< -o $$@
+
+# The SMLAD kernels against an int64 loop on the target itself (mcu/kernel_check.c).
+$(MCU_B_$(1))/kernel_check.elf: mcu/kernel_check.c libavanim/src/kernels.c $(MCU_HDR) $(MCU_LD_$(1))
+	@mkdir -p $$(@D)
+	$(MCU_CC) $(call mcu_cflags,$(1)) mcu/kernel_check.c libavanim/src/kernels.c mcu/startup.c \
+	    mcu/semihost.c $(call mcu_ldflags,$(1)) -o $$@
+
+mcu-kernel-check-$(1): $(MCU_B_$(1))/kernel_check.elf
+	@echo "== $(1) ($(MCU_MACH_$(1))): kernel_check"
+	@timeout 600 $(MCU_QEMU) -machine $(MCU_MACH_$(1)) -nographic \
+	    -semihosting-config enable=on,target=native -kernel $$<
 endef
 
 $(foreach t,$(MCU_TARGETS),$(eval $(call mcu_target_rules,$(t))))
@@ -113,9 +127,14 @@ $(MCU_B_$(4))/$(1)/info.txt: $(2) $(BUILD)/avanim_run
 	@mkdir -p $$(@D)
 	$(BUILD)/avanim_run $(2) --info > $$@
 
-$(MCU_B_$(4))/$(1)/model.c: $(2) libavanim/tools/avm2c.py
+# The firmware's copy of the model: its int8 LSTM layers stored as int16 (MCU_WIDEN, weight
+# type 2: the same numbers, read by SMLAD without unpacking; the host runs the file as it is).
+$(MCU_B_$(4))/$(1)/model.avm: $(2) training/avanim_train/avm.py $(VENV)/.stamp mk/mcu.mk
 	@mkdir -p $$(@D)
-	$(MCU_PY) libavanim/tools/avm2c.py $(2) $$@ --name avanim_model_blob --section .avanim_model
+	PYTHONPATH=training $(VPY) -m avanim_train.avm widen $(2) $$@ --layers "$(MCU_WIDEN)"
+
+$(MCU_B_$(4))/$(1)/model.c: $(MCU_B_$(4))/$(1)/model.avm libavanim/tools/avm2c.py
+	$(MCU_PY) libavanim/tools/avm2c.py $$< $$@ --name avanim_model_blob --section .avanim_model
 
 $(MCU_B_$(4))/$(1)/model.o: $(MCU_B_$(4))/$(1)/model.c
 	$(MCU_CC) $(call mcu_cflags,$(4)) -c $$< -o $$@
@@ -165,9 +184,9 @@ MCU_EACH = $(foreach t,$(MCU_TARGETS),$(foreach n,$(MCU_NAMES),$(1)-$(t)-$(n)))
 mcu-build: $(foreach t,$(MCU_TARGETS),$(foreach n,$(MCU_NAMES),$(MCU_B_$(t))/$(n)/fw.elf))   ## cross build the firmware(s)
 
 ifneq ($(MCU_HAVE_TOOLS),)
-mcu-test: $(call MCU_EACH,mcu-test) $(MCU_B)/gate_accuracy   ## Cortex-M7 and M33 under QEMU vs the host build, budget
+mcu-test: $(call MCU_EACH,mcu-test) $(foreach t,$(MCU_TARGETS),mcu-kernel-check-$(t)) $(MCU_B)/gate_accuracy   ## Cortex-M7 and M33 under QEMU vs the host build, budget
 	@$(MCU_B)/gate_accuracy
-	@echo "mcu-test: $(words $(call MCU_EACH,mcu-test) gate_accuracy) passed, 0 failed"
+	@echo "mcu-test: $(words $(call MCU_EACH,mcu-test) $(MCU_TARGETS) gate_accuracy) passed, 0 failed"
 
 mcu-bench: $(call MCU_EACH,mcu-bench) $(foreach n,$(MCU_NAMES),mcu-callgrind-$(n))   ## instructions per frame and stage, RAM, flash
 

@@ -304,3 +304,183 @@ void av_gemv2_s8s16(const int8_t *w, uint32_t rows, uint32_t cols, uint32_t stri
 }
 
 #endif /* AV_SIMD32 */
+
+/* ------------------------------------------- int8 weights stored as int16
+ *
+ * Weight type 2 (docs/model-format.md): the int8 values held in int16, for
+ * cores whose multiply-add takes int16 pairs. The sums are the same
+ * integers as above (the same values, exact in int32). The portable
+ * version reads the weights bytewise (the blob may lie at any address); on
+ * Cortex-M, where w, x and every row start are word-aligned, SMLAD takes
+ * the stored pairs (w0, w1), (w2, w3) with the activations (x0, x1),
+ * (x2, x3) as they lie in memory: no unpacking and no pairing step, LDRD
+ * fetching four of each at a time. */
+
+/* Weight c of a row of int16-stored weights (little-endian). */
+AV_INLINE int32_t w16_at(const unsigned char *row, uint32_t c)
+{
+    return (int32_t)(int16_t)(uint16_t)((uint32_t)row[2u * c] | (uint32_t)row[2u * c + 1u] << 8);
+}
+
+AV_INLINE int32_t dot16(const unsigned char *row, const int16_t *x, uint32_t n)
+{
+    int32_t s = 0;
+    for (uint32_t c = 0; c < n; c++)
+        s += w16_at(row, c) * x[c];
+    return s;
+}
+
+static void gemv16_c(const unsigned char *w, uint32_t rows, uint32_t cols, uint32_t stride,
+                     const int16_t *x, int32_t *y, int accumulate)
+{
+    for (uint32_t r = 0; r < rows; r++) {
+        const int32_t s = dot16(w + 2u * (size_t)r * stride, x, cols);
+        y[r] = accumulate ? y[r] + s : s;
+    }
+}
+
+#if AV_SIMD32 && defined(__GNUC__)
+
+/* Word-aligned w, x and rows (stride even): the assembly paths' condition. */
+AV_INLINE int words_ok(const void *w, const void *x, uint32_t stride)
+{
+    return (((uintptr_t)w | (uintptr_t)x) & 3u) == 0 && (stride & 1u) == 0;
+}
+
+void av_gemv_s16s16(const void *wv, uint32_t rows, uint32_t cols, uint32_t stride,
+                    const int16_t *x, int32_t *y, int accumulate)
+{
+    const unsigned char *w = (const unsigned char *)wv;
+    if (!words_ok(w, x, stride) || cols < 4u) {
+        gemv16_c(w, rows, cols, stride, x, y, accumulate);
+        return;
+    }
+    const uint32_t rest = cols % 4u, full = cols - rest;
+    const size_t rb = 2u * (size_t)stride; /* bytes per row */
+    const int16_t *xend = x + full;
+    uint32_t r = 0;
+    for (; r + 4u <= rows; r += 4u) {
+        const unsigned char *w0 = w + r * rb, *w1 = w0 + rb, *w2 = w1 + rb, *w3 = w2 + rb;
+        int32_t s0 = 0, s1 = 0, s2 = 0, s3 = 0, xa, xb, t0, t1;
+        const int16_t *q = x;
+        /* 15 instructions per 16 multiply-adds (14 registers: all but sp
+         * and pc), against 23 for int8 rows. */
+        __asm__ volatile(
+            "1:\n\t"
+            "ldrd   %[xa], %[xb], [%[q]], #8\n\t"
+            "ldrd   %[t0], %[t1], [%[w0]], #8\n\t"
+            "smlad  %[s0], %[t0], %[xa], %[s0]\n\t"
+            "smlad  %[s0], %[t1], %[xb], %[s0]\n\t"
+            "ldrd   %[t0], %[t1], [%[w1]], #8\n\t"
+            "smlad  %[s1], %[t0], %[xa], %[s1]\n\t"
+            "smlad  %[s1], %[t1], %[xb], %[s1]\n\t"
+            "ldrd   %[t0], %[t1], [%[w2]], #8\n\t"
+            "smlad  %[s2], %[t0], %[xa], %[s2]\n\t"
+            "smlad  %[s2], %[t1], %[xb], %[s2]\n\t"
+            "ldrd   %[t0], %[t1], [%[w3]], #8\n\t"
+            "smlad  %[s3], %[t0], %[xa], %[s3]\n\t"
+            "smlad  %[s3], %[t1], %[xb], %[s3]\n\t"
+            "cmp    %[q], %[end]\n\t"
+            "blo    1b\n\t"
+            : [s0] "+r"(s0), [s1] "+r"(s1), [s2] "+r"(s2), [s3] "+r"(s3), [w0] "+r"(w0),
+              [w1] "+r"(w1), [w2] "+r"(w2), [w3] "+r"(w3), [q] "+r"(q), [xa] "=&r"(xa),
+              [xb] "=&r"(xb), [t0] "=&r"(t0), [t1] "=&r"(t1)
+            : [end] "r"(xend)
+            : "cc", "memory");
+        if (accumulate) {
+            s0 += y[r];
+            s1 += y[r + 1u];
+            s2 += y[r + 2u];
+            s3 += y[r + 3u];
+        }
+        y[r] = s0;
+        y[r + 1u] = s1;
+        y[r + 2u] = s2;
+        y[r + 3u] = s3;
+    }
+    if (r < rows)
+        gemv16_c(w + r * rb, rows - r, full, stride, x, y + r, accumulate);
+    if (rest)
+        for (r = 0; r < rows; r++)
+            y[r] += dot16(w + r * rb + 2u * full, x + full, rest);
+}
+
+void av_gemv2_s16s16(const void *wv, uint32_t rows, uint32_t cols, uint32_t stride,
+                     const int16_t *xa, const int16_t *xb, int32_t *ya, int32_t *yb,
+                     int accumulate)
+{
+    const unsigned char *w = (const unsigned char *)wv;
+    if (!words_ok(w, w, stride) || cols < 4u) { /* xa, xb are copied: any alignment */
+        gemv16_c(w, rows, cols, stride, xa, ya, accumulate);
+        gemv16_c(w, rows, cols, stride, xb, yb, accumulate);
+        return;
+    }
+    /* xb 512 bytes after xa, so one base register reaches both. */
+    int16_t xp[2u * AV_KERNEL_MAX_COLS] __attribute__((aligned(8)));
+    const uint32_t rest = cols % 4u, full = cols - rest;
+    memcpy(xp, xa, 2u * full);
+    memcpy(xp + AV_KERNEL_MAX_COLS, xb, 2u * full);
+    const size_t rb = 2u * (size_t)stride;
+    const int16_t *xend = xp + full;
+    uint32_t r = 0;
+    for (; r + 2u <= rows; r += 2u) {
+        const unsigned char *w0 = w + r * rb, *w1 = w0 + rb;
+        int32_t a0 = 0, b0 = 0, a1 = 0, b1 = 0, xa0, xa1, xb0, xb1, t0, t1;
+        const int16_t *q = xp;
+        /* 14 instructions per 16 multiply-adds: each weight pair serves
+         * both vectors (14 registers). */
+        __asm__ volatile(
+            "1:\n\t"
+            "ldrd   %[xb0], %[xb1], [%[q], #512]\n\t"
+            "ldrd   %[xa0], %[xa1], [%[q]], #8\n\t"
+            "ldrd   %[t0], %[t1], [%[w0]], #8\n\t"
+            "smlad  %[a0], %[t0], %[xa0], %[a0]\n\t"
+            "smlad  %[a0], %[t1], %[xa1], %[a0]\n\t"
+            "smlad  %[b0], %[t0], %[xb0], %[b0]\n\t"
+            "smlad  %[b0], %[t1], %[xb1], %[b0]\n\t"
+            "ldrd   %[t0], %[t1], [%[w1]], #8\n\t"
+            "smlad  %[a1], %[t0], %[xa0], %[a1]\n\t"
+            "smlad  %[a1], %[t1], %[xa1], %[a1]\n\t"
+            "smlad  %[b1], %[t0], %[xb0], %[b1]\n\t"
+            "smlad  %[b1], %[t1], %[xb1], %[b1]\n\t"
+            "cmp    %[q], %[end]\n\t"
+            "blo    1b\n\t"
+            : [a0] "+r"(a0), [b0] "+r"(b0), [a1] "+r"(a1), [b1] "+r"(b1), [w0] "+r"(w0),
+              [w1] "+r"(w1), [q] "+r"(q), [xa0] "=&r"(xa0), [xa1] "=&r"(xa1),
+              [xb0] "=&r"(xb0), [xb1] "=&r"(xb1), [t0] "=&r"(t0), [t1] "=&r"(t1)
+            : [end] "r"(xend)
+            : "cc", "memory");
+        ya[r] = accumulate ? ya[r] + a0 : a0;
+        yb[r] = accumulate ? yb[r] + b0 : b0;
+        ya[r + 1u] = accumulate ? ya[r + 1u] + a1 : a1;
+        yb[r + 1u] = accumulate ? yb[r + 1u] + b1 : b1;
+    }
+    if (r < rows) {
+        gemv16_c(w + r * rb, 1, full, stride, xa, ya + r, accumulate);
+        gemv16_c(w + r * rb, 1, full, stride, xb, yb + r, accumulate);
+    }
+    if (rest)
+        for (r = 0; r < rows; r++) {
+            const unsigned char *wr = w + r * rb + 2u * full;
+            ya[r] += dot16(wr, xa + full, rest);
+            yb[r] += dot16(wr, xb + full, rest);
+        }
+}
+
+#else /* portable */
+
+void av_gemv_s16s16(const void *w, uint32_t rows, uint32_t cols, uint32_t stride,
+                    const int16_t *x, int32_t *y, int accumulate)
+{
+    gemv16_c((const unsigned char *)w, rows, cols, stride, x, y, accumulate);
+}
+
+void av_gemv2_s16s16(const void *w, uint32_t rows, uint32_t cols, uint32_t stride,
+                     const int16_t *xa, const int16_t *xb, int32_t *ya, int32_t *yb,
+                     int accumulate)
+{
+    gemv16_c((const unsigned char *)w, rows, cols, stride, xa, ya, accumulate);
+    gemv16_c((const unsigned char *)w, rows, cols, stride, xb, yb, accumulate);
+}
+
+#endif

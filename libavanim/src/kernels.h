@@ -37,4 +37,19 @@ void av_gemv2_s8s16(const int8_t *w, uint32_t rows, uint32_t cols, uint32_t stri
                     const int16_t *xa, const int16_t *xb, int32_t *ya, int32_t *yb,
                     int accumulate);
 
+/* The same product for int8 weights stored as int16 (model weight type 2,
+ * values -128 .. 127, which the parser checks): w holds rows of `stride`
+ * int16 (2 * stride bytes, little-endian, any alignment: the fast paths
+ * check and fall back), with av_gemv_s8s16's contract and bounds otherwise;
+ * the same integers as av_gemv_s8s16 on the same values. On Cortex-M SMLAD
+ * then reads weight pairs as they are stored, with no SXTB16 unpacking. */
+void av_gemv_s16s16(const void *w, uint32_t rows, uint32_t cols, uint32_t stride,
+                    const int16_t *x, int32_t *y, int accumulate);
+
+/* Cortex-M with the DSP extension only: two vectors at once, as
+ * av_gemv2_s8s16, for int16-stored weights. */
+void av_gemv2_s16s16(const void *w, uint32_t rows, uint32_t cols, uint32_t stride,
+                     const int16_t *xa, const int16_t *xb, int32_t *ya, int32_t *yb,
+                     int accumulate);
+
 #endif /* AVANIM_KERNELS_H */

@@ -156,10 +156,19 @@ static int take_matrix(reader *r, av_matrix *m, uint32_t rows, uint32_t cols, ui
     /* An LSTM's exact int32 sums need cols <= 2 * AV_KERNEL_MAX_COLS (nnet.c). */
     if (max_cols && cols > max_cols)
         return AVANIM_ERR_MODEL_LIMIT;
-    m->w = take(r, n);
+    m->w = take(r, dtype == AV_DTYPE_I16 ? 2u * n : n);
     m->scale = (const float *)(const void *)take(r, (uint64_t)rows * 4u);
     if (!m->w || !m->scale)
         return r->err;
+    if (dtype == AV_DTYPE_I16) {
+        /* int8 values only: the kernels' overflow bound rests on |w| <= 128.
+         * A value is -128 .. 127 exactly when its high byte is the sign
+         * extension of its low byte. */
+        const uint8_t *b = (const uint8_t *)m->w;
+        for (uint64_t i = 0; i < n; i++)
+            if (b[2u * i + 1u] != (b[2u * i] & 0x80u ? 0xffu : 0x00u))
+                return AVANIM_ERR_MODEL_VALUE;
+    }
     for (uint32_t i = 0; i < rows; i++)
         if (!in_range(m->scale[i]) || !(m->scale[i] > 0.0f))
             return AVANIM_ERR_MODEL_SCALE;
@@ -183,7 +192,8 @@ static const float *take_floats(reader *r, uint32_t n, int *err)
 static uint32_t matrix_bytes(const av_matrix *m)
 {
     uint32_t n = m->rows * m->cols;
-    return m->dtype == AV_DTYPE_I8 ? n + 4u * m->rows : 4u * n;
+    return m->dtype == AV_DTYPE_I8 ? n + 4u * m->rows
+           : m->dtype == AV_DTYPE_I16 ? 2u * n + 4u * m->rows : 4u * n;
 }
 
 /* ------------------------------------------------------------ sections */
@@ -262,7 +272,7 @@ static int parse_lstm(av_lstm *l, const section *s, const uint8_t *base, uint32_
         return AVANIM_ERR_MODEL_LIMIT;
     if (in != input || hidden == 0)
         return AVANIM_ERR_MODEL_DIM;
-    if (dtype != AV_DTYPE_F32 && dtype != AV_DTYPE_I8)
+    if (dtype != AV_DTYPE_F32 && dtype != AV_DTYPE_I8 && dtype != AV_DTYPE_I16)
         return AVANIM_ERR_MODEL_TYPE;
     l->input = in;
     l->hidden = hidden;
@@ -290,7 +300,7 @@ static int parse_dense(av_dense *d, const section *s, const uint8_t *base, uint3
         return AVANIM_ERR_MODEL_LIMIT;
     if (in != input || out == 0 || (output && out != output))
         return AVANIM_ERR_MODEL_DIM;
-    if ((dtype != AV_DTYPE_F32 && dtype != AV_DTYPE_I8) ||
+    if ((dtype != AV_DTYPE_F32 && dtype != AV_DTYPE_I8 && dtype != AV_DTYPE_I16) ||
         (act != AV_ACT_LINEAR && act != AV_ACT_RELU))
         return AVANIM_ERR_MODEL_TYPE;
     d->input = in;
@@ -441,12 +451,14 @@ static int parse(avanim_model *m, const uint8_t *b, size_t blob_size)
         return err;
 
     /* One weight type for the whole network: int8 means int16 activations
-     * from the input on (docs/inference.md section 4). */
-    const uint32_t dt = m->l1f.W.dtype;
-    if (m->l1b.W.dtype != dt || m->l2f.W.dtype != dt || m->l2b.W.dtype != dt ||
-        m->dense.W.dtype != dt || m->out.W.dtype != dt)
+     * from the input on (docs/inference.md section 4); each int8 layer may
+     * store its weights as int8 or as int16 (the same numbers). */
+    const uint32_t f = m->l1f.W.dtype == AV_DTYPE_F32;
+    if ((m->l1b.W.dtype == AV_DTYPE_F32) != f || (m->l2f.W.dtype == AV_DTYPE_F32) != f ||
+        (m->l2b.W.dtype == AV_DTYPE_F32) != f || (m->dense.W.dtype == AV_DTYPE_F32) != f ||
+        (m->out.W.dtype == AV_DTYPE_F32) != f)
         return AVANIM_ERR_MODEL_TYPE;
-    m->quant = dt == AV_DTYPE_I8;
+    m->quant = !f;
     m->input_exp = QACT_DEFAULT_INPUT_EXP;
     m->dense_exp = QACT_DEFAULT_DENSE_EXP;
     const section *qact = find(sec, n, "QACT");
@@ -530,8 +542,7 @@ int avanim_model_get_info(const avanim_model *m, avanim_model_info *info)
     info->dense = m->dense.output;
     info->n_aam = m->n_aam;
     info->n_landmarks = m->n_landmarks;
-    info->int8 = m->l1f.W.dtype == AV_DTYPE_I8 || m->l2f.W.dtype == AV_DTYPE_I8 ||
-                 m->dense.W.dtype == AV_DTYPE_I8 || m->out.W.dtype == AV_DTYPE_I8;
+    info->int8 = m->quant != 0;
     info->frame_rate = (float)m->mfcc.sample_rate / (float)(m->stride * m->mfcc.hop);
     uint32_t look = ((m->k_vb / 2u) * m->stride + m->right) * m->mfcc.hop + m->mfcc.frame_len / 2u;
     info->lookahead_ms = 1000.0f * (float)look / (float)m->mfcc.sample_rate;

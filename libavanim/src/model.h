@@ -9,10 +9,12 @@
 #include "avanim.h"
 #include "frontend.h"
 
-enum { AV_DTYPE_F32 = 0, AV_DTYPE_I8 = 1 };
+/* I16: int8 values (-128 .. 127) stored as int16, for SMLAD (kernels.h). */
+enum { AV_DTYPE_F32 = 0, AV_DTYPE_I8 = 1, AV_DTYPE_I16 = 2 };
 enum { AV_ACT_LINEAR = 0, AV_ACT_RELU = 1 };
 
-/* rows x cols weights: f32, or i8 with one f32 scale per row. */
+/* rows x cols weights: f32, or i8 (stored as int8 or int16) with one f32
+ * scale per row. */
 typedef struct {
     uint32_t rows, cols, dtype;
     const void *w;
@@ -57,7 +59,7 @@ struct avanim_model {
     const char *meta;
     uint32_t meta_len;
     uint32_t weights_bytes;
-    uint32_t quant;            /* 1: int8 weights, int16 activations (all layers) */
+    uint32_t quant;            /* 1: int8 weights (I8 or I16), int16 activations (all layers) */
     int32_t input_exp, dense_exp; /* section QACT (quant only) */
     float input_up, dense_up;  /* 2^input_exp, 2^dense_exp */
 };

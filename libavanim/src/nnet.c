@@ -214,15 +214,36 @@ void av_quantize(const float *v, uint32_t n, float up, int16_t *q)
         q[i] = q15_of(v[i], up);
 }
 
-/* y = the sums of columns c0 .. c0 + n - 1 of an int8 matrix, n <= 512:
- * one kernel call per 256 columns, exact in int32. */
+/* y = the sums of columns c0 .. c0 + n - 1 of an int8 matrix (stored as
+ * int8 or int16), n <= 512: one kernel call per 256 columns, exact in int32. */
 static void gemv_block(const av_matrix *m, uint32_t c0, uint32_t n, const int16_t *x, int32_t *y)
 {
-    const int8_t *w = (const int8_t *)m->w + c0;
     const uint32_t first = n < AV_KERNEL_MAX_COLS ? n : AV_KERNEL_MAX_COLS;
+    if (m->dtype == AV_DTYPE_I16) {
+        const unsigned char *w = (const unsigned char *)m->w + 2u * c0;
+        av_gemv_s16s16(w, m->rows, first, m->cols, x + c0, y, 0);
+        if (n > first)
+            av_gemv_s16s16(w + 2u * first, m->rows, n - first, m->cols, x + c0 + first, y, 1);
+        return;
+    }
+    const int8_t *w = (const int8_t *)m->w + c0;
     av_gemv_s8s16(w, m->rows, first, m->cols, x + c0, y, 0);
     if (n > first)
         av_gemv_s8s16(w + first, m->rows, n - first, m->cols, x + c0 + first, y, 1);
+}
+
+/* 1 if any of x[0 .. n-1] is not zero (a word of two at a time). */
+static int any_nonzero(const int16_t *x, uint32_t n)
+{
+    uint32_t acc = 0, i = 0;
+    for (; i + 2u <= n; i += 2u) {
+        uint32_t v;
+        memcpy(&v, x + i, sizeof v);
+        acc |= v;
+    }
+    if (i < n)
+        acc |= (uint16_t)x[i];
+    return acc != 0;
 }
 
 /* y = M x for an int8 matrix of at most AV_Q_BLOCK columns (every LSTM
@@ -237,6 +258,17 @@ static void gemv_q(const av_matrix *m, const int16_t *x, int32_t *y)
 void av_lstm_input2(const av_lstm *l, const void *xa, const void *xb, void *wa, void *wb)
 {
 #if AV_SIMD32
+    if (l->W.dtype == AV_DTYPE_I16) {
+        const av_matrix *m = &l->W;
+        const unsigned char *w = (const unsigned char *)m->w;
+        const int16_t *a = (const int16_t *)xa, *b = (const int16_t *)xb;
+        const uint32_t cols = m->cols, first = cols < AV_KERNEL_MAX_COLS ? cols : AV_KERNEL_MAX_COLS;
+        av_gemv2_s16s16(w, m->rows, first, cols, a, b, (int32_t *)wa, (int32_t *)wb, 0);
+        if (cols > first)
+            av_gemv2_s16s16(w + 2u * first, m->rows, cols - first, cols, a + first, b + first,
+                            (int32_t *)wa, (int32_t *)wb, 1);
+        return;
+    }
     if (l->W.dtype == AV_DTYPE_I8) {
         /* one pass over the weights for both inputs (kernels.h) */
         const av_matrix *m = &l->W;
@@ -256,7 +288,7 @@ void av_lstm_input2(const av_lstm *l, const void *xa, const void *xb, void *wa, 
 
 void av_lstm_input(const av_lstm *l, const void *x, void *wx)
 {
-    if (l->W.dtype == AV_DTYPE_I8)
+    if (l->W.dtype != AV_DTYPE_F32)
         gemv_q(&l->W, (const int16_t *)x, (int32_t *)wx);
     else
         matvec_f32(&l->W, (const float *)x, (float *)wx, 0);
@@ -313,7 +345,13 @@ static void lstm_step_q(const av_lstm *l, const int16_t *x, const int32_t *wx, i
         gemv_q(&l->W, x, scratch);
         wx = scratch;
     }
-    gemv_q(&l->U, h, su); /* reads all of h before any of it is replaced */
+    /* reads all of h before any of it is replaced; a run's first step
+     * (h = 0: every backward run of the streaming schedule starts so) has
+     * U h = 0 without the product, the same integers */
+    if (any_nonzero(h, H))
+        gemv_q(&l->U, h, su);
+    else
+        memset(su, 0, 4u * H * sizeof *su);
     uint32_t j = 0;
 #if AV_NNET_GATES_SIMD
     j = av_gates_q_simd(l, wx, su, h, c); /* the same bits for units 0 .. j-1 (gates.h) */
@@ -328,7 +366,7 @@ static void lstm_step_q(const av_lstm *l, const int16_t *x, const int32_t *wx, i
 void av_lstm_step(const av_lstm *l, const void *x, const void *wx, void *h, float *c,
                   int32_t *scratch)
 {
-    if (l->W.dtype == AV_DTYPE_I8)
+    if (l->W.dtype != AV_DTYPE_F32)
         lstm_step_q(l, (const int16_t *)x, (const int32_t *)wx, (int16_t *)h, c, scratch);
     else
         lstm_step_f32(l, (const float *)x, (const float *)wx, (float *)h, c,
@@ -340,7 +378,7 @@ void av_lstm_step(const av_lstm *l, const void *x, const void *wx, void *h, floa
 void av_dense_run(const av_dense *d, const void *x, float *y, int32_t *scratch)
 {
     const int relu = d->activation == AV_ACT_RELU;
-    if (d->W.dtype == AV_DTYPE_I8 && d->W.cols <= AV_Q_BLOCK) {
+    if (d->W.dtype != AV_DTYPE_F32 && d->W.cols <= AV_Q_BLOCK) {
         gemv_q(&d->W, (const int16_t *)x, scratch);
         for (uint32_t r = 0; r < d->output; r++) {
             float v = (float)scratch[r] * (d->W.scale[r] * d->down) + d->bias[r];
@@ -348,7 +386,7 @@ void av_dense_run(const av_dense *d, const void *x, float *y, int32_t *scratch)
         }
         return;
     }
-    if (d->W.dtype == AV_DTYPE_I8) {
+    if (d->W.dtype != AV_DTYPE_F32) {
         /* Wider (DOUT of a large dense layer): exact int32 sums per block of
          * 512 columns added in int64 (at most 4096 * 128 * 32767 < 2^34),
          * then one rounding to float, as for the narrow case. */

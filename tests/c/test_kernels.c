@@ -1,4 +1,6 @@
-/* av_gemv_s8s16 (libavanim/src/kernels.c) against a naive int64 loop: random
+/* av_gemv_s8s16 and av_gemv_s16s16 (libavanim/src/kernels.c; the second on
+ * the same values stored as int16, at even and odd addresses) against a
+ * naive int64 loop: random
  * and extreme values (weights -128 and 127, activations -32768 and 32767, so
  * a 256-column dot reaches 2^30), every column count 0 .. 40 and the long
  * ones up to AV_KERNEL_MAX_COLS, odd row counts, strides above cols, with and
@@ -73,7 +75,33 @@ static int run_case(uint32_t rows, uint32_t cols, uint32_t stride, int mode, int
             s += (int64_t)w[(size_t)r * stride + c] * x[c];
         ref[r] = s;
     }
+    /* The same values stored as int16 (weight type 2), little-endian, at an
+     * odd address every other case: av_gemv_s16s16 must give the same sums. */
+    static int odd;
+    odd ^= 1;
+    unsigned char *w16 = malloc(2u * wbytes + (size_t)odd + 1u);
+    int32_t *y16 = malloc(rows ? rows * sizeof *y16 : 1);
+    if (!w16 || !y16) {
+        fprintf(stderr, "out of memory\n");
+        exit(2);
+    }
+    for (size_t i = 0; i < wbytes; i++) {
+        const uint16_t v = (uint16_t)(int16_t)w[i];
+        w16[odd + 2u * i] = (unsigned char)(v & 0xffu);
+        w16[odd + 2u * i + 1u] = (unsigned char)(v >> 8);
+    }
+    memcpy(y16, y, rows * sizeof *y);
     av_gemv_s8s16(w, rows, cols, stride, x, y, accumulate);
+    av_gemv_s16s16(w16 + odd, rows, cols, stride, x, y16, accumulate);
+    for (uint32_t r = 0; r < rows; r++)
+        if ((int64_t)y16[r] != ref[r]) {
+            ok = 0;
+            if (failures_reported++ < 10)
+                fprintf(stderr, "s16: rows %u cols %u stride %u mode %d acc %d: y[%u] = %ld, expected %lld\n",
+                        rows, cols, stride, mode, accumulate, r, (long)y16[r], (long long)ref[r]);
+        }
+    free(w16);
+    free(y16);
     for (uint32_t r = 0; r < rows; r++)
         if ((int64_t)y[r] != ref[r]) {
             ok = 0;

@@ -511,7 +511,7 @@ def test_dimension_mismatch(blob: bytes, model: AvmModel, monkeypatch: pytest.Mo
 
 def test_bad_dtype_and_activation(blob: bytes) -> None:
     with pytest.raises(ValueError, match="dtype"):
-        read_avm(patched(blob, sec_off(blob, "L1FW") + 8, "<I", 2))
+        read_avm(patched(blob, sec_off(blob, "L1FW") + 8, "<I", 3))  # 2 is int16-stored int8
     with pytest.raises(ValueError, match="activation"):
         read_avm(patched(blob, sec_off(blob, "DOUT") + 12, "<I", 2))
     with pytest.raises(ValueError, match="hidden"):

@@ -1,4 +1,4 @@
-"""Reader and writer of the ``.avm`` model file (format version 1.1).
+"""Reader and writer of the ``.avm`` model file (format 1.1; 1.2 with int16-stored int8).
 
 This is the Python side of ``docs/model-format.md``: :func:`write_avm` lays a
 :class:`AvmModel` out byte by byte as the format prescribes (64-byte header,
@@ -31,6 +31,7 @@ import numpy as np
 __all__ = [
     "DTYPE_F32",
     "DTYPE_INT8",
+    "DTYPE_INT16",
     "ACT_LINEAR",
     "ACT_RELU",
     "MAX_FFT",
@@ -51,6 +52,7 @@ __all__ = [
     "write_avm",
     "read_avm",
     "quantize",
+    "widen",
     "quantize_rows",
     "dequantize",
     "dequantized_weights",
@@ -65,6 +67,7 @@ __all__ = [
 MAGIC = b"AVMF"
 VERSION_MAJOR = 1
 VERSION_MINOR = 1  # 1.1: the optional section QACT
+VERSION_MINOR_INT16 = 2  # 1.2: weight type 2 (int16-stored int8), written only where used
 HEADER_SIZE = 64
 TABLE_ENTRY_SIZE = 16
 MAX_SECTIONS = 32
@@ -72,6 +75,12 @@ ALIGN = 16
 
 DTYPE_F32 = 0
 DTYPE_INT8 = 1
+# int8 weights stored as int16 (values -128 .. 127, the same scales): the
+# layout of kernels that multiply 16 x 16 bits without unpacking bytes
+# (Cortex-M SMLAD), twice the flash of int8 and the same numbers. widen()
+# makes it; the quantized family is {DTYPE_INT8, DTYPE_INT16}.
+DTYPE_INT16 = 2
+QUANT_DTYPES = (DTYPE_INT8, DTYPE_INT16)
 ACT_LINEAR = 0
 ACT_RELU = 1
 
@@ -279,9 +288,9 @@ class AvmModel:
 
     @property
     def is_int8(self) -> bool:
-        """True if any weight matrix is int8."""
+        """True if any weight matrix is int8 (stored as int8 or widened to int16)."""
         return any(
-            layer.dtype == DTYPE_INT8
+            layer.dtype in QUANT_DTYPES
             for layer in (self.l1fw, self.l1bw, self.l2fw, self.l2bw, self.dns1, self.dout)
         )
 
@@ -317,7 +326,7 @@ def dequantize(q: np.ndarray, scale: np.ndarray) -> np.ndarray:
 def _matrix_f64(m: np.ndarray, dtype: int, scale: np.ndarray | None) -> np.ndarray:
     if dtype == DTYPE_F32:
         return np.asarray(m, np.float64)
-    if dtype == DTYPE_INT8:
+    if dtype in QUANT_DTYPES:
         if scale is None:
             raise ValueError("int8 matrix without scales")
         return dequantize(m, scale)
@@ -334,7 +343,7 @@ def dequantized_weights(layer: LstmLayer | DenseLayer) -> dict[str, np.ndarray]:
 
 
 def _quantize_lstm(layer: LstmLayer) -> LstmLayer:
-    if layer.dtype == DTYPE_INT8:
+    if layer.dtype in QUANT_DTYPES:
         return dataclasses.replace(layer)
     wq, ws = quantize_rows(layer.W)
     uq, us = quantize_rows(layer.U)
@@ -343,7 +352,7 @@ def _quantize_lstm(layer: LstmLayer) -> LstmLayer:
 
 
 def _quantize_dense(layer: DenseLayer) -> DenseLayer:
-    if layer.dtype == DTYPE_INT8:
+    if layer.dtype in QUANT_DTYPES:
         return dataclasses.replace(layer)
     wq, ws = quantize_rows(layer.W)
     return DenseLayer(W=wq, bias=layer.bias.copy(), activation=layer.activation,
@@ -399,6 +408,47 @@ def quantize(model: AvmModel) -> AvmModel:
     return q
 
 
+def _widen_lstm(layer: LstmLayer) -> LstmLayer:
+    if layer.dtype != DTYPE_INT8:
+        raise ValueError("widen: only int8 layers can be widened")
+    return dataclasses.replace(layer, W=layer.W.astype(np.int16), U=layer.U.astype(np.int16),
+                               dtype=DTYPE_INT16)
+
+
+def _widen_dense(layer: DenseLayer) -> DenseLayer:
+    if layer.dtype != DTYPE_INT8:
+        raise ValueError("widen: only int8 layers can be widened")
+    return dataclasses.replace(layer, W=layer.W.astype(np.int16), dtype=DTYPE_INT16)
+
+
+WIDEN_DEFAULT = ("L1FW", "L1BW", "L2FW", "L2BW")
+
+
+def widen(model: AvmModel, tags: tuple[str, ...] = WIDEN_DEFAULT) -> AvmModel:
+    """A copy of an int8 model whose layers named in ``tags`` (section tags,
+    e.g. ``L2BW`` or ``DNS1``) store their int8 weights as int16
+    (``DTYPE_INT16``, format 1.2): the same numbers, so the C core gives the
+    same frames bit for bit, at twice those layers' weight bytes. It is the
+    layout for Cortex-M cores, whose SMLAD multiplies int16 pairs: int8 rows
+    must be unpacked first (SXTB16, one instruction per two weights), int16
+    rows are read as they are. The default widens the four LSTM layers
+    (the recurrent products that run 42 steps per output frame)."""
+    if not model.is_int8:
+        raise ValueError("widen: the model is not int8")
+    known = set(WIDEN_DEFAULT) | {"DNS1", "DOUT"}
+    bad = set(tags) - known
+    if bad:
+        raise ValueError(f"widen: unknown layers {sorted(bad)}")
+    changes = {}
+    for tag, name in (("L1FW", "l1fw"), ("L1BW", "l1bw"), ("L2FW", "l2fw"), ("L2BW", "l2bw")):
+        if tag in tags:
+            changes[name] = _widen_lstm(getattr(model, name))
+    for tag, name in (("DNS1", "dns1"), ("DOUT", "dout")):
+        if tag in tags:
+            changes[name] = _widen_dense(getattr(model, name))
+    return dataclasses.replace(model, **changes)
+
+
 # ------------------------------------------------------------------- writing
 
 
@@ -425,6 +475,13 @@ class _SectionWriter:
             if m.dtype != np.int8:
                 raise ValueError(f"{what}: int8 matrix must hold np.int8 values")
             self.array(m, "i1")
+            self.array(scale, "<f4")
+        elif dtype == DTYPE_INT16:
+            if scale is None or scale.shape != (shape[0],):
+                raise ValueError(f"{what}: int8 matrix needs {shape[0]} row scales")
+            if m.dtype != np.int16 or (m.size and (m.min() < -128 or m.max() > 127)):
+                raise ValueError(f"{what}: a widened int8 matrix holds np.int16 values in -128 .. 127")
+            self.array(m, "<i2")
             self.array(scale, "<f4")
         else:
             raise ValueError(f"{what}: unknown weight dtype {dtype}")
@@ -487,7 +544,7 @@ def _norm_bytes(model: AvmModel) -> bytes:
     return s.data
 
 
-def _assemble(sections: list[tuple[str, bytes]]) -> bytes:
+def _assemble(sections: list[tuple[str, bytes]], minor: int = VERSION_MINOR) -> bytes:
     """Header, table and the sections in the given order, CRC filled in."""
     n = len(sections)
     if not 1 <= n <= MAX_SECTIONS:
@@ -505,7 +562,7 @@ def _assemble(sections: list[tuple[str, bytes]]) -> bytes:
     head_and_table = HEADER_SIZE + len(table)
     gap = b"\0" * (offset - head_and_table)
     total = offset + len(body)
-    header = struct.pack("<4s2H6I32s", MAGIC, VERSION_MAJOR, VERSION_MINOR, total, 0,
+    header = struct.pack("<4s2H6I32s", MAGIC, VERSION_MAJOR, minor, total, 0,
                          HEADER_SIZE, n, HEADER_SIZE, 0, b"\0" * 32)
     blob = bytearray(header + bytes(table) + gap + bytes(body))
     struct.pack_into("<I", blob, 12, zlib.crc32(bytes(blob)) & 0xFFFFFFFF)
@@ -533,7 +590,9 @@ def write_avm(model: AvmModel) -> bytes:
         if tag in REQUIRED_TAGS or tag in ("META", "QACT"):
             raise ValueError(f"extra section {tag!r} clashes with a known tag")
         sections.append((tag, bytes(data)))
-    blob = _assemble(sections)
+    layers = list(model.lstm_layers().values()) + [model.dns1, model.dout]
+    minor = VERSION_MINOR_INT16 if any(x.dtype == DTYPE_INT16 for x in layers) else VERSION_MINOR
+    blob = _assemble(sections, minor)
     read_avm(blob)  # the writer never produces a file the reader refuses
     return blob
 
@@ -620,7 +679,12 @@ class _SectionReader:
             return self.array(rows * cols, "<f4").reshape(rows, cols), None
         if max_cols is not None and cols > max_cols:
             raise ValueError(f"{what}: {cols} columns; an int8 LSTM matrix has at most {max_cols}")
-        q = self.array(rows * cols, "i1").reshape(rows, cols)
+        if dtype == DTYPE_INT16:
+            q = self.array(rows * cols, "<i2").reshape(rows, cols)
+            if q.size and (q.min() < -128 or q.max() > 127):
+                raise ValueError(f"{what}: widened int8 weights must lie in -128 .. 127")
+        else:
+            q = self.array(rows * cols, "i1").reshape(rows, cols)
         scale = self.array(rows, "<f4")
         if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
             raise ValueError(f"{what}: int8 row scales must be finite and positive")
@@ -641,7 +705,7 @@ def _parse_lstm(data: bytes, tag: str) -> LstmLayer:
     if len(data) < 16:
         raise ValueError(f"{tag}: section shorter than its 16-byte header")
     i, h, dtype, _ = struct.unpack_from("<4I", data, 0)
-    if dtype not in (DTYPE_F32, DTYPE_INT8):
+    if dtype not in (DTYPE_F32, DTYPE_INT8, DTYPE_INT16):
         raise ValueError(f"{tag}: unknown weight dtype {dtype}")
     if not (1 <= h <= MAX_HIDDEN):
         raise ValueError(f"{tag}: hidden {h} outside 1 .. AVANIM_MAX_HIDDEN {MAX_HIDDEN}")
@@ -665,7 +729,7 @@ def _parse_dense(data: bytes, tag: str) -> DenseLayer:
     if len(data) < 16:
         raise ValueError(f"{tag}: section shorter than its 16-byte header")
     n_in, n_out, dtype, act = struct.unpack_from("<4I", data, 0)
-    if dtype not in (DTYPE_F32, DTYPE_INT8):
+    if dtype not in (DTYPE_F32, DTYPE_INT8, DTYPE_INT16):
         raise ValueError(f"{tag}: unknown weight dtype {dtype}")
     if act not in (ACT_LINEAR, ACT_RELU):
         raise ValueError(f"{tag}: unknown activation {act}")
@@ -814,8 +878,9 @@ def read_avm(data: bytes) -> AvmModel:
         raise ValueError(f"DNS1: {dns1.n_out} units above AVANIM_MAX_DENSE {MAX_DENSE}")
 
     dtypes = {layers[t].dtype for t in LSTM_TAGS} | {dns1.dtype, dout.dtype}
-    if len(dtypes) != 1:
-        raise ValueError("mixed weight types: every matrix must be f32, or every one int8")
+    if DTYPE_F32 in dtypes and len(dtypes) != 1:
+        raise ValueError("mixed weight types: every matrix must be f32, or every one int8 "
+                         "(stored as int8 or int16)")
 
     qact = None
     if "QACT" in entries:
@@ -843,3 +908,32 @@ def read_avm(data: bytes) -> AvmModel:
                     l1fw=layers["L1FW"], l1bw=layers["L1BW"], l2fw=layers["L2FW"],
                     l2bw=layers["L2BW"], dns1=dns1, dout=dout, aam=aam, meta=meta, extra=extra,
                     qact=qact)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m avanim_train.avm widen IN OUT [--layers L1FW,L2BW,...]``:
+    rewrite an int8 model with those layers' weights stored as int16
+    (:func:`widen`; the firmware build of ``make mcu-test`` uses it)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m avanim_train.avm", description=main.__doc__)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    w = sub.add_parser("widen", help="store int8 layers' weights as int16 (format 1.2)")
+    w.add_argument("input")
+    w.add_argument("output")
+    w.add_argument("--layers", default=",".join(WIDEN_DEFAULT),
+                   help="comma-separated section tags (default: the four LSTM layers; "
+                        "'' writes the model unchanged)")
+    args = ap.parse_args(argv)
+    with open(args.input, "rb") as f:
+        model = read_avm(f.read())
+    tags = tuple(t for t in args.layers.split(",") if t) if model.is_int8 else ()
+    out = write_avm(widen(model, tags)) if tags else write_avm(model)
+    with open(args.output, "wb") as f:
+        f.write(out)
+    print(f"{args.output}: {len(out)} bytes, widened {','.join(tags) or 'nothing'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
