@@ -347,12 +347,89 @@ AV_INLINE int words_ok(const void *w, const void *x, uint32_t stride)
     return (((uintptr_t)w | (uintptr_t)x) & 3u) == 0 && (stride & 1u) == 0;
 }
 
+/* The whole matrix in one block of assembly, for the common shape (rows
+ * stored back to back: stride == cols, a multiple of 4 and >= 8; rows a
+ * multiple of 4; no accumulation; every LSTM matrix of the default model):
+ * after a pass over four rows, w3 is where the next pass's w0 starts and
+ * w1 - w0 is the row length, so the pass set-up needs no reloads; y and
+ * the pass count live in two stack slots. The first column group starts
+ * the sums with SMUAD (no clearing). 13 + 15 (cols/4 - 1) + 17 instructions
+ * per four rows. */
+static void gemv16_rows4(const unsigned char *w, uint32_t rows, uint32_t cols, const int16_t *x,
+                         int32_t *y)
+{
+    int32_t *yp = y;
+    uint32_t passes = rows / 4u;
+    const unsigned char *w0 = w, *w1, *w2, *w3;
+    const int16_t *q = x, *xend = x + cols;
+    int32_t s0, s1, s2, s3, xa, xb, t0 = (int32_t)(2u * cols), t1;
+    __asm__ volatile(
+        "0:\n\t"
+        "add    %[w1], %[w0], %[t0]\n\t"
+        "add    %[w2], %[w1], %[t0]\n\t"
+        "add    %[w3], %[w2], %[t0]\n\t"
+        "ldrd   %[xa], %[xb], [%[q]], #8\n\t"
+        "ldrd   %[t0], %[t1], [%[w0]], #8\n\t"
+        "smuad  %[s0], %[t0], %[xa]\n\t"
+        "smlad  %[s0], %[t1], %[xb], %[s0]\n\t"
+        "ldrd   %[t0], %[t1], [%[w1]], #8\n\t"
+        "smuad  %[s1], %[t0], %[xa]\n\t"
+        "smlad  %[s1], %[t1], %[xb], %[s1]\n\t"
+        "ldrd   %[t0], %[t1], [%[w2]], #8\n\t"
+        "smuad  %[s2], %[t0], %[xa]\n\t"
+        "smlad  %[s2], %[t1], %[xb], %[s2]\n\t"
+        "ldrd   %[t0], %[t1], [%[w3]], #8\n\t"
+        "smuad  %[s3], %[t0], %[xa]\n\t"
+        "smlad  %[s3], %[t1], %[xb], %[s3]\n\t"
+        "1:\n\t"
+        "ldrd   %[xa], %[xb], [%[q]], #8\n\t"
+        "ldrd   %[t0], %[t1], [%[w0]], #8\n\t"
+        "smlad  %[s0], %[t0], %[xa], %[s0]\n\t"
+        "smlad  %[s0], %[t1], %[xb], %[s0]\n\t"
+        "ldrd   %[t0], %[t1], [%[w1]], #8\n\t"
+        "smlad  %[s1], %[t0], %[xa], %[s1]\n\t"
+        "smlad  %[s1], %[t1], %[xb], %[s1]\n\t"
+        "ldrd   %[t0], %[t1], [%[w2]], #8\n\t"
+        "smlad  %[s2], %[t0], %[xa], %[s2]\n\t"
+        "smlad  %[s2], %[t1], %[xb], %[s2]\n\t"
+        "ldrd   %[t0], %[t1], [%[w3]], #8\n\t"
+        "smlad  %[s3], %[t0], %[xa], %[s3]\n\t"
+        "smlad  %[s3], %[t1], %[xb], %[s3]\n\t"
+        "cmp    %[q], %[end]\n\t"
+        "blo    1b\n\t"
+        "ldr    %[t0], %[yp]\n\t"
+        "str    %[s0], [%[t0]], #4\n\t"
+        "str    %[s1], [%[t0]], #4\n\t"
+        "str    %[s2], [%[t0]], #4\n\t"
+        "str    %[s3], [%[t0]], #4\n\t"
+        "str    %[t0], %[yp]\n\t"
+        "sub    %[t0], %[w1], %[w0]\n\t"
+        "sub    %[q], %[q], %[t0]\n\t"
+        "mov    %[w0], %[w3]\n\t"
+        "ldr    %[t1], %[np]\n\t"
+        "subs   %[t1], %[t1], #1\n\t"
+        "str    %[t1], %[np]\n\t"
+        "bne    0b\n\t"
+        : [s0] "=&r"(s0), [s1] "=&r"(s1), [s2] "=&r"(s2), [s3] "=&r"(s3), [w0] "+&r"(w0),
+          [w1] "=&r"(w1), [w2] "=&r"(w2), [w3] "=&r"(w3), [q] "+&r"(q), [xa] "=&r"(xa),
+          [xb] "=&r"(xb), [t0] "+&r"(t0), [t1] "=&r"(t1), [yp] "+m"(yp), [np] "+m"(passes)
+        : [end] "r"(xend)
+        : "cc", "memory");
+}
+
 void av_gemv_s16s16(const void *wv, uint32_t rows, uint32_t cols, uint32_t stride,
                     const int16_t *x, int32_t *y, int accumulate)
 {
     const unsigned char *w = (const unsigned char *)wv;
     if (!words_ok(w, x, stride) || cols < 4u) {
         gemv16_c(w, rows, cols, stride, x, y, accumulate);
+        return;
+    }
+    if (!accumulate && stride == cols && cols % 4u == 0 && cols >= 8u && rows >= 4u) {
+        const uint32_t r4 = rows - rows % 4u;
+        gemv16_rows4(w, r4, cols, x, y);
+        if (r4 < rows)
+            gemv16_c(w + 2u * (size_t)r4 * stride, rows - r4, cols, stride, x, y + r4, 0);
         return;
     }
     const uint32_t rest = cols % 4u, full = cols - rest;
@@ -405,6 +482,70 @@ void av_gemv_s16s16(const void *wv, uint32_t rows, uint32_t cols, uint32_t strid
             y[r] += dot16(w + r * rb + 2u * full, x + full, rest);
 }
 
+/* Two vectors, the whole matrix in one block (the shape of gemv16_rows4,
+ * rows even): xp holds xa's columns, then xb's 512 bytes on. Per pass of
+ * two rows, 12 + 14 (cols/4 - 1) + 17 instructions. */
+static void gemv16x2_rows2(const unsigned char *w, uint32_t rows, uint32_t cols,
+                           const int16_t *xp, int32_t *ya, int32_t *yb)
+{
+    int32_t *pa = ya, *pb = yb;
+    uint32_t passes = rows / 2u;
+    const unsigned char *w0 = w, *w1;
+    const int16_t *q = xp, *xend = xp + cols;
+    int32_t a0, b0, a1, b1, xa0, xa1, xb0, xb1, t0 = (int32_t)(2u * cols), t1;
+    __asm__ volatile(
+        "0:\n\t"
+        "add    %[w1], %[w0], %[t0]\n\t"
+        "ldrd   %[xb0], %[xb1], [%[q], #512]\n\t"
+        "ldrd   %[xa0], %[xa1], [%[q]], #8\n\t"
+        "ldrd   %[t0], %[t1], [%[w0]], #8\n\t"
+        "smuad  %[a0], %[t0], %[xa0]\n\t"
+        "smlad  %[a0], %[t1], %[xa1], %[a0]\n\t"
+        "smuad  %[b0], %[t0], %[xb0]\n\t"
+        "smlad  %[b0], %[t1], %[xb1], %[b0]\n\t"
+        "ldrd   %[t0], %[t1], [%[w1]], #8\n\t"
+        "smuad  %[a1], %[t0], %[xa0]\n\t"
+        "smlad  %[a1], %[t1], %[xa1], %[a1]\n\t"
+        "smuad  %[b1], %[t0], %[xb0]\n\t"
+        "smlad  %[b1], %[t1], %[xb1], %[b1]\n\t"
+        "1:\n\t"
+        "ldrd   %[xb0], %[xb1], [%[q], #512]\n\t"
+        "ldrd   %[xa0], %[xa1], [%[q]], #8\n\t"
+        "ldrd   %[t0], %[t1], [%[w0]], #8\n\t"
+        "smlad  %[a0], %[t0], %[xa0], %[a0]\n\t"
+        "smlad  %[a0], %[t1], %[xa1], %[a0]\n\t"
+        "smlad  %[b0], %[t0], %[xb0], %[b0]\n\t"
+        "smlad  %[b0], %[t1], %[xb1], %[b0]\n\t"
+        "ldrd   %[t0], %[t1], [%[w1]], #8\n\t"
+        "smlad  %[a1], %[t0], %[xa0], %[a1]\n\t"
+        "smlad  %[a1], %[t1], %[xa1], %[a1]\n\t"
+        "smlad  %[b1], %[t0], %[xb0], %[b1]\n\t"
+        "smlad  %[b1], %[t1], %[xb1], %[b1]\n\t"
+        "cmp    %[q], %[end]\n\t"
+        "blo    1b\n\t"
+        "ldr    %[t0], %[pa]\n\t"
+        "str    %[a0], [%[t0]], #4\n\t"
+        "str    %[a1], [%[t0]], #4\n\t"
+        "str    %[t0], %[pa]\n\t"
+        "ldr    %[t0], %[pb]\n\t"
+        "str    %[b0], [%[t0]], #4\n\t"
+        "str    %[b1], [%[t0]], #4\n\t"
+        "str    %[t0], %[pb]\n\t"
+        "sub    %[t0], %[w1], %[w0]\n\t"
+        "sub    %[q], %[q], %[t0]\n\t"
+        "mov    %[w0], %[w1]\n\t"
+        "ldr    %[t1], %[np]\n\t"
+        "subs   %[t1], %[t1], #1\n\t"
+        "str    %[t1], %[np]\n\t"
+        "bne    0b\n\t"
+        : [a0] "=&r"(a0), [b0] "=&r"(b0), [a1] "=&r"(a1), [b1] "=&r"(b1), [w0] "+&r"(w0),
+          [w1] "=&r"(w1), [q] "+&r"(q), [xa0] "=&r"(xa0), [xa1] "=&r"(xa1), [xb0] "=&r"(xb0),
+          [xb1] "=&r"(xb1), [t0] "+&r"(t0), [t1] "=&r"(t1), [pa] "+m"(pa), [pb] "+m"(pb),
+          [np] "+m"(passes)
+        : [end] "r"(xend)
+        : "cc", "memory");
+}
+
 void av_gemv2_s16s16(const void *wv, uint32_t rows, uint32_t cols, uint32_t stride,
                      const int16_t *xa, const int16_t *xb, int32_t *ya, int32_t *yb,
                      int accumulate)
@@ -423,6 +564,10 @@ void av_gemv2_s16s16(const void *wv, uint32_t rows, uint32_t cols, uint32_t stri
     const size_t rb = 2u * (size_t)stride;
     const int16_t *xend = xp + full;
     uint32_t r = 0;
+    if (!accumulate && stride == cols && rest == 0 && cols >= 8u && rows >= 2u) {
+        r = rows - rows % 2u;
+        gemv16x2_rows2(w, r, cols, xp, ya, yb);
+    }
     for (; r + 2u <= rows; r += 2u) {
         const unsigned char *w0 = w + r * rb, *w1 = w0 + rb;
         int32_t a0 = 0, b0 = 0, a1 = 0, b1 = 0, xa0, xa1, xb0, xb1, t0, t1;
