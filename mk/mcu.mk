@@ -101,8 +101,10 @@ $(MCU_B)/insn_stages.so: mcu/tools/insn_stages.c mcu/tools/qemu_plugin_min.h
 	@mkdir -p $(@D)
 	$(CC) $(WARN) -O2 -fPIC -shared $< -o $@
 
-# The float-only gate functions of nnet.c against double (bounds in the source).
-$(MCU_B)/gate_accuracy: mcu/tools/gate_accuracy.c libavanim/src/nnet.c $(CORE_HDR)
+# The gate functions of nnet.c (float-only exp, and the int8 table) against double (bounds in
+# the source).
+$(MCU_B)/gate_accuracy: mcu/tools/gate_accuracy.c libavanim/src/nnet.c libavanim/src/gate_lut.c \
+                         $(CORE_HDR)
 	@mkdir -p $(@D)
 	$(CC) $(WARN) $(INC) -O2 $< -lm -o $@
 

@@ -3,13 +3,14 @@
  * gates_simd_body.h over AdvSIMD operations, 4 units per step.
  *
  * Why these are the scalar code's bits: every lane does the IEEE-754 single
- * operations nnet.c does, in its order (fadd, fsub, fmul, fdiv round like
- * their scalar forms; scvtf rounds an int32 to nearest as the C conversion
- * does under the default FPCR, which the core never changes). The builds use
- * -std=c99, in which GCC fuses no multiply-add (fmla would round once). The
- * selects are fcmgt/fcmgt-swapped compares (false for a NaN) and bsl, as the
- * C conditionals; the Q15 clip is a compare and a select too (fmin/fmax
- * would return a NaN where `t < k ? t : k` gives k).
+ * operations nnet.c does, in its order (fadd, fsub, fmul round like their
+ * scalar forms; scvtf rounds an int32 to nearest and fcvtzs truncates as the
+ * C conversions do under the default FPCR, which the core never changes).
+ * The builds use -std=c99, in which GCC fuses no multiply-add (fmla would
+ * round once). The clamps are a compare and a select (fcmgt, bsl), as the C
+ * conditionals: fmin/fmax would return a NaN where `t < k ? t : k` gives k
+ * (and fminnm a NaN for a signalling one). The table pairs are loaded per
+ * lane (ld1 of two floats) and unzipped.
  */
 #include "gates.h"
 
@@ -27,16 +28,18 @@
 #define V_ADD(a, b) vaddq_f32((a), (b))
 #define V_SUB(a, b) vsubq_f32((a), (b))
 #define V_MUL(a, b) vmulq_f32((a), (b))
-#define V_DIV(a, b) vdivq_f32((a), (b))
-#define V_NEG(a) vnegq_f32(a)
-#define V_SEL_GT(a, b, t, f) vbslq_f32(vcgtq_f32((a), (b)), (t), (f))
-#define V_SEL_LT(a, b, t, f) vbslq_f32(vcltq_f32((a), (b)), (t), (f))
-#define V_SEL_NAN(a, t, f) vbslq_f32(vceqq_f32((a), (a)), (f), (t))
-#define V_MIN_Q(t, k) V_SEL_LT((t), (k), (t), (k))
-#define V_MAX_Q(t, k) V_SEL_GT((t), (k), (t), (k))
-#define V_EXPADD(p, z)                                                                   \
-    vreinterpretq_f32_u32(vaddq_u32(vreinterpretq_u32_f32(p),                           \
-                                    vshlq_n_u32(vreinterpretq_u32_f32(z), 23)))
+#define V_MIN_Q(t, k) vbslq_f32(vcltq_f32((t), (k)), (t), (k))
+#define V_MAX_Q(t, k) vbslq_f32(vcgtq_f32((t), (k)), (t), (k))
+#define V_LUT(t, a, b)                                                                   \
+    do {                                                                                 \
+        const int32x4_t i_ = vshlq_n_s32(vcvtq_s32_f32(t), 1);                           \
+        const float32x4_t p01_ = vcombine_f32(vld1_f32(av_gate_lut + vgetq_lane_s32(i_, 0)), \
+                                              vld1_f32(av_gate_lut + vgetq_lane_s32(i_, 1))); \
+        const float32x4_t p23_ = vcombine_f32(vld1_f32(av_gate_lut + vgetq_lane_s32(i_, 2)), \
+                                              vld1_f32(av_gate_lut + vgetq_lane_s32(i_, 3))); \
+        (a) = vuzp1q_f32(p01_, p23_);                                                    \
+        (b) = vuzp2q_f32(p01_, p23_);                                                    \
+    } while (0)
 #define V_STORE_Q15(p, t) vst1_s16((p), vmovn_s32(vcvtq_s32_f32(t)))
 #include "gates_simd_body.h"
 

@@ -6,16 +6,15 @@
  * the CPU has is ever called.
  *
  * Why these are the scalar code's bits: every lane does the IEEE-754 single
- * operations nnet.c does, in its order. mulps/addps/subps/divps round like
- * mulss/addss/subss/divss; cvtdq2ps rounds an int32 to nearest as the C
- * conversion does (the default MXCSR, which the core never changes); no
- * path's target has FMA, and the builds use -std=c99, in which GCC fuses no
- * multiply-add anyway; the ordered compares (false for a NaN) and blends
- * pick what the C conditionals pick; minps/maxps are exactly `t < k ? t : k`
- * and `t > k ? t : k` (a NaN gives k); negation flips the sign bit as C's
- * unary minus does. The out-of-range lanes of exp_gate compute the
- * polynomial too, and the result is discarded by the blend (no trap: the
- * exceptions are masked).
+ * operations nnet.c does, in its order. mulps/addps/subps round like
+ * mulss/addss/subss; cvtdq2ps rounds an int32 to nearest as the C
+ * conversion does (the default MXCSR, which the core never changes), and
+ * cvttps2dq truncates as the C conversion to int32 does (every lane is
+ * clamped to [-12, 12] first, so the index is in 0 .. 768); no path's target
+ * has FMA, and the builds use -std=c99, in which GCC fuses no multiply-add
+ * anyway; minps/maxps are exactly `t < k ? t : k` and `t > k ? t : k` (a NaN
+ * gives k). The table pairs are gathered: two 64-bit loads per two lanes and
+ * shuffles on SSE4.1, vgatherdps on AVX2 and AVX-512F.
  */
 #include "gates.h"
 
@@ -25,6 +24,9 @@
 #define AV_T_G_SSE41 __attribute__((target("sse4.1")))
 #define AV_T_G_AVX2 __attribute__((target("avx2")))
 #define AV_T_G_AVX512 __attribute__((target("avx512f")))
+
+/* The table pair (A, B) at float k of av_gate_lut, for a 64-bit load. */
+#define AV_PAIR(k) ((const __m64 *)(const void *)(av_gate_lut + (k)))
 
 /* ----------------------------------------------------------------- SSE4.1 */
 
@@ -39,15 +41,20 @@
 #define V_ADD(a, b) _mm_add_ps((a), (b))
 #define V_SUB(a, b) _mm_sub_ps((a), (b))
 #define V_MUL(a, b) _mm_mul_ps((a), (b))
-#define V_DIV(a, b) _mm_div_ps((a), (b))
-#define V_NEG(a) _mm_xor_ps((a), _mm_set1_ps(-0.0f))
-#define V_SEL_GT(a, b, t, f) _mm_blendv_ps((f), (t), _mm_cmpgt_ps((a), (b)))
-#define V_SEL_LT(a, b, t, f) _mm_blendv_ps((f), (t), _mm_cmplt_ps((a), (b)))
-#define V_SEL_NAN(a, t, f) _mm_blendv_ps((f), (t), _mm_cmpunord_ps((a), (a)))
 #define V_MIN_Q(t, k) _mm_min_ps((t), (k))
 #define V_MAX_Q(t, k) _mm_max_ps((t), (k))
-#define V_EXPADD(p, z)                                                                   \
-    _mm_castsi128_ps(_mm_add_epi32(_mm_castps_si128(p), _mm_slli_epi32(_mm_castps_si128(z), 23)))
+#define V_LUT(t, a, b)                                                                   \
+    do {                                                                                 \
+        const __m128i i_ = _mm_slli_epi32(_mm_cvttps_epi32(t), 1);                       \
+        const __m128 p01_ = _mm_loadh_pi(                                                \
+            _mm_loadl_pi(_mm_setzero_ps(), AV_PAIR(_mm_cvtsi128_si32(i_))),              \
+            AV_PAIR(_mm_extract_epi32(i_, 1)));                                          \
+        const __m128 p23_ = _mm_loadh_pi(                                                \
+            _mm_loadl_pi(_mm_setzero_ps(), AV_PAIR(_mm_extract_epi32(i_, 2))),           \
+            AV_PAIR(_mm_extract_epi32(i_, 3)));                                          \
+        (a) = _mm_shuffle_ps(p01_, p23_, _MM_SHUFFLE(2, 0, 2, 0));                       \
+        (b) = _mm_shuffle_ps(p01_, p23_, _MM_SHUFFLE(3, 1, 3, 1));                       \
+    } while (0)
 #define V_STORE_Q15(p, t)                                                                \
     do {                                                                                 \
         const __m128i q_ = _mm_cvttps_epi32(t);                                          \
@@ -65,15 +72,10 @@
 #undef V_ADD
 #undef V_SUB
 #undef V_MUL
-#undef V_DIV
-#undef V_NEG
-#undef V_SEL_GT
-#undef V_SEL_LT
-#undef V_SEL_NAN
 #undef V_MIN_Q
 #undef V_MAX_Q
-#undef V_EXPADD
 #undef V_STORE_Q15
+#undef V_LUT
 
 /* ------------------------------------------------------------------- AVX2 */
 
@@ -88,16 +90,14 @@
 #define V_ADD(a, b) _mm256_add_ps((a), (b))
 #define V_SUB(a, b) _mm256_sub_ps((a), (b))
 #define V_MUL(a, b) _mm256_mul_ps((a), (b))
-#define V_DIV(a, b) _mm256_div_ps((a), (b))
-#define V_NEG(a) _mm256_xor_ps((a), _mm256_set1_ps(-0.0f))
-#define V_SEL_GT(a, b, t, f) _mm256_blendv_ps((f), (t), _mm256_cmp_ps((a), (b), _CMP_GT_OQ))
-#define V_SEL_LT(a, b, t, f) _mm256_blendv_ps((f), (t), _mm256_cmp_ps((a), (b), _CMP_LT_OQ))
-#define V_SEL_NAN(a, t, f) _mm256_blendv_ps((f), (t), _mm256_cmp_ps((a), (a), _CMP_UNORD_Q))
 #define V_MIN_Q(t, k) _mm256_min_ps((t), (k))
 #define V_MAX_Q(t, k) _mm256_max_ps((t), (k))
-#define V_EXPADD(p, z)                                                                   \
-    _mm256_castsi256_ps(                                                                 \
-        _mm256_add_epi32(_mm256_castps_si256(p), _mm256_slli_epi32(_mm256_castps_si256(z), 23)))
+#define V_LUT(t, a, b)                                                                   \
+    do {                                                                                 \
+        const __m256i i_ = _mm256_slli_epi32(_mm256_cvttps_epi32(t), 1);                 \
+        (a) = _mm256_i32gather_ps(av_gate_lut, i_, 4);                                   \
+        (b) = _mm256_i32gather_ps(av_gate_lut + 1, i_, 4);                               \
+    } while (0)
 #define V_STORE_Q15(p, t)                                                                \
     do {                                                                                 \
         const __m256i q_ = _mm256_cvttps_epi32(t);                                       \
@@ -117,15 +117,10 @@
 #undef V_ADD
 #undef V_SUB
 #undef V_MUL
-#undef V_DIV
-#undef V_NEG
-#undef V_SEL_GT
-#undef V_SEL_LT
-#undef V_SEL_NAN
 #undef V_MIN_Q
 #undef V_MAX_Q
-#undef V_EXPADD
 #undef V_STORE_Q15
+#undef V_LUT
 
 /* ---------------------------------------------------------------- AVX-512 */
 
@@ -140,18 +135,14 @@
 #define V_ADD(a, b) _mm512_add_ps((a), (b))
 #define V_SUB(a, b) _mm512_sub_ps((a), (b))
 #define V_MUL(a, b) _mm512_mul_ps((a), (b))
-#define V_DIV(a, b) _mm512_div_ps((a), (b))
-#define V_NEG(a)                                                                         \
-    _mm512_castsi512_ps(_mm512_xor_si512(_mm512_castps_si512(a), _mm512_set1_epi32(INT32_MIN)))
-#define V_SEL_GT(a, b, t, f) _mm512_mask_blend_ps(_mm512_cmp_ps_mask((a), (b), _CMP_GT_OQ), (f), (t))
-#define V_SEL_LT(a, b, t, f) _mm512_mask_blend_ps(_mm512_cmp_ps_mask((a), (b), _CMP_LT_OQ), (f), (t))
-#define V_SEL_NAN(a, t, f) _mm512_mask_blend_ps(_mm512_cmp_ps_mask((a), (a), _CMP_UNORD_Q), (f), (t))
-/* vminps/vmaxps, like minps/maxps: the second operand where either is NaN */
 #define V_MIN_Q(t, k) _mm512_min_ps((t), (k))
 #define V_MAX_Q(t, k) _mm512_max_ps((t), (k))
-#define V_EXPADD(p, z)                                                                   \
-    _mm512_castsi512_ps(                                                                 \
-        _mm512_add_epi32(_mm512_castps_si512(p), _mm512_slli_epi32(_mm512_castps_si512(z), 23)))
+#define V_LUT(t, a, b)                                                                   \
+    do {                                                                                 \
+        const __m512i i_ = _mm512_slli_epi32(_mm512_cvttps_epi32(t), 1);                 \
+        (a) = _mm512_i32gather_ps(i_, av_gate_lut, 4);                                   \
+        (b) = _mm512_i32gather_ps(i_, av_gate_lut + 1, 4);                               \
+    } while (0)
 #define V_STORE_Q15(p, t) \
     _mm256_storeu_si256((__m256i *)(void *)(p), _mm512_cvtepi32_epi16(_mm512_cvttps_epi32(t)))
 #include "gates_simd_body.h"
@@ -166,15 +157,10 @@
 #undef V_ADD
 #undef V_SUB
 #undef V_MUL
-#undef V_DIV
-#undef V_NEG
-#undef V_SEL_GT
-#undef V_SEL_LT
-#undef V_SEL_NAN
 #undef V_MIN_Q
 #undef V_MAX_Q
-#undef V_EXPADD
 #undef V_STORE_Q15
+#undef V_LUT
 
 /* ------------------------------------------------------------ the choice */
 

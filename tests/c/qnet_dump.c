@@ -83,10 +83,17 @@ int main(int argc, char **argv)
         if (!h || !c || !scratch)
             die("out of memory");
         steps = isize / (2u * I);
+        /* the sums W x and U h through the step's own matrix product
+         * (av_lstm_input, gemv_q): the step stores its pre-activations over
+         * U h, so its scratch no longer holds the sums afterwards; the step
+         * then computes its own, and its c and h are compared too */
+        av_lstm lu = *l;
+        lu.W = l->U;
         for (size_t t = 0; t < steps; t++) {
-            av_lstm_step(l, in + t * I, NULL, h, c, scratch);
-            /* scratch holds W x, then U h (nnet.c's lstm_step_q) */
+            av_lstm_input(l, in + t * I, scratch);
+            av_lstm_input(&lu, h, scratch + 4u * H);
             fwrite(scratch, sizeof *scratch, 8u * H, out);
+            av_lstm_step(l, in + t * I, NULL, h, c, scratch);
             fwrite(c, sizeof *c, H, out);
             fwrite(h, sizeof *h, H, out);
         }

@@ -10,8 +10,10 @@
  *   - any float as a gate pre-activation: with the sums' multipliers 0, z
  *     is the bias, drawn like the peepholes and c from the edges (+-0,
  *     +-inf, quiet and signalling NaNs of both signs and several payloads,
- *     +-FLT_MAX, subnormals, the exp_gate cut-offs -86 and 88 and their
- *     neighbours, the Q15 clip's edges) and from random bit patterns;
+ *     +-FLT_MAX, subnormals, the gate table's clamp +-12 (+-6 for tanh),
+ *     its segment ends k/32 - 12 and the ends of its constant segments
+ *     +-11.78, with their neighbours, the Q15 clip's edges) and from random
+ *     bit patterns;
  *   - every hidden size 1 .. 80 and 256, so each path's vector steps and
  *     the scalar tail all run.
  *
@@ -68,13 +70,15 @@ static float edge_float(void)
         0x7f7fffffu, 0xff7fffffu, 0x00000001u, 0x807fffffu, 0x00800000u, /* FLT_MAX, subnormals */
     };
     static const float near[] = {
-        -86.0f, 88.0f, -88.0f, 86.0f, 43.0f, -43.0f, 44.0f, -44.0f, 0.5f, -0.5f, 1.0f, -1.0f,
-        32767.0f / 32768.0f, -32767.0f / 32768.0f, 32767.5f / 32768.0f, -32767.5f / 32768.0f,
-        32766.5f / 32768.0f, 1e-20f, -1e-20f, 1e20f, -1e20f, 16.0f, -16.0f, 0.34657359f,
+        12.0f, -12.0f, 6.0f, -6.0f, 24.0f, -24.0f, 11.78125f, -11.78125f, 5.890625f, -5.890625f,
+        11.96875f, -11.96875f, 0.03125f, -0.03125f, 0.015625f, -0.015625f, 0.5f, -0.5f, 1.0f,
+        -1.0f, 32767.0f / 32768.0f, -32767.0f / 32768.0f, 32767.5f / 32768.0f,
+        -32767.5f / 32768.0f, 32766.5f / 32768.0f, 1e-20f, -1e-20f, 1e20f, -1e20f, 16.0f, -16.0f,
+        0.34657359f, -86.0f, 88.0f,
     };
     const uint32_t n_special = sizeof special / sizeof special[0];
     const uint32_t n_near = sizeof near / sizeof near[0];
-    switch (rnd() % 5u) {
+    switch (rnd() % 7u) {
     case 0:
         return bits_f(special[rnd() % n_special]);
     case 1: { /* a cut-off or edge, or one of its neighbours */
@@ -87,6 +91,11 @@ static float edge_float(void)
         return bits_f(rnd()); /* anything, NaNs included */
     case 3:
         return uni(-100.0f, 100.0f);
+    case 4: /* a segment end of the gate table (k/32 - 12, and halved for tanh) or near it */
+        return ((float)(int32_t)(rnd() % 769u) / 32.0f - 12.0f) * ((rnd() & 1u) ? 0.5f : 1.0f) +
+               uni(-1e-6f, 1e-6f);
+    case 5:
+        return uni(-13.0f, 13.0f);
     default:
         return uni(-4.0f, 4.0f);
     }
