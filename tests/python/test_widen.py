@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import struct
 import subprocess
+import sys
 import zlib
 from pathlib import Path
 
@@ -149,7 +150,7 @@ def test_int16_beside_float_refused(avanim_run, tmp_path):
 
 def test_cli_widen(tmp_path):
     out = tmp_path / "w.avm"
-    proc = subprocess.run(["python", "-m", "avanim_train.avm", "widen", str(DEFAULT), str(out),
+    proc = subprocess.run([sys.executable, "-m", "avanim_train.avm", "widen", str(DEFAULT), str(out),
                            "--layers", "L2BW"], capture_output=True, text=True, cwd=REPO / "training")
     assert proc.returncode == 0, proc.stderr
     m = avm.read_avm(out.read_bytes())
