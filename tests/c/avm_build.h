@@ -146,8 +146,12 @@ static void tb_put_matrix(tb_blob *b, uint32_t rows, uint32_t cols, uint32_t dty
         tb_put_f32s(b, rows * cols, scale, 0.0f);
         return;
     }
-    for (uint32_t i = 0; i < rows * cols; i++)
-        b->buf[b->size++] = (uint8_t)(int8_t)(tb_rand(b, 127.0f));
+    for (uint32_t i = 0; i < rows * cols; i++) {
+        const int8_t q = (int8_t)(tb_rand(b, 127.0f));
+        b->buf[b->size++] = (uint8_t)q;
+        if (dtype == 2) /* int8 stored as int16, little-endian */
+            b->buf[b->size++] = q < 0 ? 0xffu : 0x00u;
+    }
     tb_align(b);
     for (uint32_t r = 0; r < rows; r++) {
         tb_f32(b, b->size, zero_scale && r == 0 ? 0.0f : scale / 127.0f);

@@ -1,4 +1,4 @@
-/* Writes small valid .avm files (f32 and int8) into a folder: the seeds of
+/* Writes small valid .avm files (f32, int8, int8 stored as int16) into a folder: the seeds of
  * the parser fuzzer.   make_seed DIR */
 #include <stdio.h>
 
@@ -34,5 +34,7 @@ int main(int argc, char **argv)
     int err = write_one(argv[1], "tiny_f32.avm", &s);
     s.dtype = s.l1_dtype = 1;
     err |= write_one(argv[1], "tiny_i8.avm", &s);
+    s.dtype = s.l1_dtype = 2; /* weight type 2: int8 stored as int16 */
+    err |= write_one(argv[1], "tiny_i16.avm", &s);
     return err;
 }

@@ -339,6 +339,31 @@ static void test_quant(void)
     s.dns1_dtype = 0;
     CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_TYPE);
 
+    /* weight type 2 (int8 stored as int16): alone, beside int8 layers (one
+     * quantized family), not beside f32; type 3 is unknown */
+    s = tb_default();
+    s.dtype = s.l1_dtype = 2;
+    CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
+    {
+        avanim_model_info info;
+        CHECK_EQ_INT(avanim_model_get_info((avanim_model *)(void *)model_mem.b, &info), AVANIM_OK);
+        CHECK(info.int8 == 1);
+    }
+    s.dns1_dtype = 1;
+    CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
+    s.dns1_dtype = 0;
+    CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_TYPE);
+    s = tb_default();
+    s.dtype = 1;
+    s.l1_dtype = 2; /* L1FW's header says int16 over int8 bytes: refused, by the
+                     * values read as int16 or by the section size */
+    {
+        const int e = parse_spec(&s);
+        CHECK(e == AVANIM_ERR_MODEL_VALUE || e == AVANIM_ERR_MODEL_SIZE);
+    }
+    s.l1_dtype = 3;
+    CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_TYPE);
+
     /* int8 matrices of at most 512 columns: pair 2 reads 2*H1 of them. */
     s = tb_default();
     s.dtype = 1;
