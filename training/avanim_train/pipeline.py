@@ -572,8 +572,9 @@ def _save_result(name: str, res: dict) -> None:
 
 
 #: CO over the three mouth modes {a(2), a(5), a(9)}, plus the closure term on
-#: the mouth opening (losses.closure_loss, weight 4): issue 10's real voices.
-DEFAULT_LOSS = "co:2,5,9@0.1+close:4"
+#: the mouth opening (losses.closure_loss, weight 8; 4 until session 5, whose
+#: validation speakers chose 8): issue 10's real voices.
+DEFAULT_LOSS = "co:2,5,9@0.1+close:8"
 MSE_LOSS = "mse"
 
 
