@@ -347,22 +347,24 @@ AV_INLINE int words_ok(const void *w, const void *x, uint32_t stride)
     return (((uintptr_t)w | (uintptr_t)x) & 3u) == 0 && (stride & 1u) == 0;
 }
 
-/* The whole matrix in one block of assembly, for the common shape (rows
- * stored back to back: stride == cols, a multiple of 4 and >= 8; rows a
- * multiple of 4; no accumulation; every LSTM matrix of the default model):
- * after a pass over four rows, w3 is where the next pass's w0 starts and
- * w1 - w0 is the row length, so the pass set-up needs no reloads; y and
- * the pass count live in two stack slots. The first column group starts
- * the sums with SMUAD (no clearing). 13 + 15 (cols/4 - 1) + 17 instructions
- * per four rows. */
-static void gemv16_rows4(const unsigned char *w, uint32_t rows, uint32_t cols, const int16_t *x,
-                         int32_t *y)
+/* y[r] = the sums of rows 0 .. rows - 1 (rows a multiple of 4) over columns
+ * 0 .. full - 1 (a multiple of 4, >= 8), rows `stride` int16 apart: all the
+ * passes in one block of assembly. 15 instructions per 16 multiply-adds
+ * (14 registers: all but sp and pc). After a pass over rows w0 .. w3, w1 - w0
+ * is the row length and the next pass starts `gap` = row length - 2 full
+ * bytes after where w3 stopped (0 for rows back to back), so the set-up
+ * needs no recomputation; y, x, gap and the pass count sit in stack slots,
+ * and the first column group starts the sums with SMUAD (no clearing). */
+static void gemv16_rows4(const unsigned char *w, uint32_t rows, uint32_t full, uint32_t stride,
+                         const int16_t *x, int32_t *y)
 {
     int32_t *yp = y;
     uint32_t passes = rows / 4u;
+    const int32_t gap = (int32_t)(2u * (stride - full));
+    const int16_t *xs = x;
     const unsigned char *w0 = w, *w1, *w2, *w3;
-    const int16_t *q = x, *xend = x + cols;
-    int32_t s0, s1, s2, s3, xa, xb, t0 = (int32_t)(2u * cols), t1;
+    const int16_t *q = x, *xend = x + full;
+    int32_t s0, s1, s2, s3, xa, xb, t0 = (int32_t)(2u * stride), t1;
     __asm__ volatile(
         "0:\n\t"
         "add    %[w1], %[w0], %[t0]\n\t"
@@ -404,8 +406,9 @@ static void gemv16_rows4(const unsigned char *w, uint32_t rows, uint32_t cols, c
         "str    %[s3], [%[t0]], #4\n\t"
         "str    %[t0], %[yp]\n\t"
         "sub    %[t0], %[w1], %[w0]\n\t"
-        "sub    %[q], %[q], %[t0]\n\t"
-        "mov    %[w0], %[w3]\n\t"
+        "ldr    %[q], %[xs]\n\t"
+        "ldr    %[t1], %[gap]\n\t"
+        "add    %[w0], %[w3], %[t1]\n\t"
         "ldr    %[t1], %[np]\n\t"
         "subs   %[t1], %[t1], #1\n\t"
         "str    %[t1], %[np]\n\t"
@@ -413,86 +416,23 @@ static void gemv16_rows4(const unsigned char *w, uint32_t rows, uint32_t cols, c
         : [s0] "=&r"(s0), [s1] "=&r"(s1), [s2] "=&r"(s2), [s3] "=&r"(s3), [w0] "+&r"(w0),
           [w1] "=&r"(w1), [w2] "=&r"(w2), [w3] "=&r"(w3), [q] "+&r"(q), [xa] "=&r"(xa),
           [xb] "=&r"(xb), [t0] "+&r"(t0), [t1] "=&r"(t1), [yp] "+m"(yp), [np] "+m"(passes)
-        : [end] "r"(xend)
+        : [end] "r"(xend), [xs] "m"(xs), [gap] "m"(gap)
         : "cc", "memory");
 }
 
-void av_gemv_s16s16(const void *wv, uint32_t rows, uint32_t cols, uint32_t stride,
-                    const int16_t *x, int32_t *y, int accumulate)
-{
-    const unsigned char *w = (const unsigned char *)wv;
-    if (!words_ok(w, x, stride) || cols < 4u) {
-        gemv16_c(w, rows, cols, stride, x, y, accumulate);
-        return;
-    }
-    if (!accumulate && stride == cols && cols % 4u == 0 && cols >= 8u && rows >= 4u) {
-        const uint32_t r4 = rows - rows % 4u;
-        gemv16_rows4(w, r4, cols, x, y);
-        if (r4 < rows)
-            gemv16_c(w + 2u * (size_t)r4 * stride, rows - r4, cols, stride, x, y + r4, 0);
-        return;
-    }
-    const uint32_t rest = cols % 4u, full = cols - rest;
-    const size_t rb = 2u * (size_t)stride; /* bytes per row */
-    const int16_t *xend = x + full;
-    uint32_t r = 0;
-    for (; r + 4u <= rows; r += 4u) {
-        const unsigned char *w0 = w + r * rb, *w1 = w0 + rb, *w2 = w1 + rb, *w3 = w2 + rb;
-        int32_t s0 = 0, s1 = 0, s2 = 0, s3 = 0, xa, xb, t0, t1;
-        const int16_t *q = x;
-        /* 15 instructions per 16 multiply-adds (14 registers: all but sp
-         * and pc), against 23 for int8 rows. */
-        __asm__ volatile(
-            "1:\n\t"
-            "ldrd   %[xa], %[xb], [%[q]], #8\n\t"
-            "ldrd   %[t0], %[t1], [%[w0]], #8\n\t"
-            "smlad  %[s0], %[t0], %[xa], %[s0]\n\t"
-            "smlad  %[s0], %[t1], %[xb], %[s0]\n\t"
-            "ldrd   %[t0], %[t1], [%[w1]], #8\n\t"
-            "smlad  %[s1], %[t0], %[xa], %[s1]\n\t"
-            "smlad  %[s1], %[t1], %[xb], %[s1]\n\t"
-            "ldrd   %[t0], %[t1], [%[w2]], #8\n\t"
-            "smlad  %[s2], %[t0], %[xa], %[s2]\n\t"
-            "smlad  %[s2], %[t1], %[xb], %[s2]\n\t"
-            "ldrd   %[t0], %[t1], [%[w3]], #8\n\t"
-            "smlad  %[s3], %[t0], %[xa], %[s3]\n\t"
-            "smlad  %[s3], %[t1], %[xb], %[s3]\n\t"
-            "cmp    %[q], %[end]\n\t"
-            "blo    1b\n\t"
-            : [s0] "+r"(s0), [s1] "+r"(s1), [s2] "+r"(s2), [s3] "+r"(s3), [w0] "+r"(w0),
-              [w1] "+r"(w1), [w2] "+r"(w2), [w3] "+r"(w3), [q] "+r"(q), [xa] "=&r"(xa),
-              [xb] "=&r"(xb), [t0] "=&r"(t0), [t1] "=&r"(t1)
-            : [end] "r"(xend)
-            : "cc", "memory");
-        if (accumulate) {
-            s0 += y[r];
-            s1 += y[r + 1u];
-            s2 += y[r + 2u];
-            s3 += y[r + 3u];
-        }
-        y[r] = s0;
-        y[r + 1u] = s1;
-        y[r + 2u] = s2;
-        y[r + 3u] = s3;
-    }
-    if (r < rows)
-        gemv16_c(w + r * rb, rows - r, full, stride, x, y + r, accumulate);
-    if (rest)
-        for (r = 0; r < rows; r++)
-            y[r] += dot16(w + r * rb + 2u * full, x + full, rest);
-}
-
-/* Two vectors, the whole matrix in one block (the shape of gemv16_rows4,
- * rows even): xp holds xa's columns, then xb's 512 bytes on. Per pass of
- * two rows, 12 + 14 (cols/4 - 1) + 17 instructions. */
-static void gemv16x2_rows2(const unsigned char *w, uint32_t rows, uint32_t cols,
+/* Two vectors: ya, yb from xp's first and second halves (xb's columns 512
+ * bytes after xa's), rows a multiple of 2, as gemv16_rows4 otherwise. 14
+ * instructions per 16 multiply-adds: each weight pair serves both vectors. */
+static void gemv16x2_rows2(const unsigned char *w, uint32_t rows, uint32_t full, uint32_t stride,
                            const int16_t *xp, int32_t *ya, int32_t *yb)
 {
     int32_t *pa = ya, *pb = yb;
     uint32_t passes = rows / 2u;
+    const int32_t gap = (int32_t)(2u * (stride - full));
+    const int16_t *xs = xp;
     const unsigned char *w0 = w, *w1;
-    const int16_t *q = xp, *xend = xp + cols;
-    int32_t a0, b0, a1, b1, xa0, xa1, xb0, xb1, t0 = (int32_t)(2u * cols), t1;
+    const int16_t *q = xp, *xend = xp + full;
+    int32_t a0, b0, a1, b1, xa0, xa1, xb0, xb1, t0 = (int32_t)(2u * stride), t1;
     __asm__ volatile(
         "0:\n\t"
         "add    %[w1], %[w0], %[t0]\n\t"
@@ -532,8 +472,9 @@ static void gemv16x2_rows2(const unsigned char *w, uint32_t rows, uint32_t cols,
         "str    %[b1], [%[t0]], #4\n\t"
         "str    %[t0], %[pb]\n\t"
         "sub    %[t0], %[w1], %[w0]\n\t"
-        "sub    %[q], %[q], %[t0]\n\t"
-        "mov    %[w0], %[w1]\n\t"
+        "ldr    %[q], %[xs]\n\t"
+        "ldr    %[t1], %[gap]\n\t"
+        "add    %[w0], %[w1], %[t1]\n\t"
         "ldr    %[t1], %[np]\n\t"
         "subs   %[t1], %[t1], #1\n\t"
         "str    %[t1], %[np]\n\t"
@@ -542,8 +483,29 @@ static void gemv16x2_rows2(const unsigned char *w, uint32_t rows, uint32_t cols,
           [w1] "=&r"(w1), [q] "+&r"(q), [xa0] "=&r"(xa0), [xa1] "=&r"(xa1), [xb0] "=&r"(xb0),
           [xb1] "=&r"(xb1), [t0] "+&r"(t0), [t1] "=&r"(t1), [pa] "+m"(pa), [pb] "+m"(pb),
           [np] "+m"(passes)
-        : [end] "r"(xend)
+        : [end] "r"(xend), [xs] "m"(xs), [gap] "m"(gap)
         : "cc", "memory");
+}
+
+/* The assembly takes the word-aligned rows, no accumulation (only the
+ * second 256-column block of a wider matrix accumulates: the portable loop
+ * does it) and at least 8 whole column groups' worth of columns; the last
+ * cols % 4 columns and the rows past the last whole pass are added in C. */
+void av_gemv_s16s16(const void *wv, uint32_t rows, uint32_t cols, uint32_t stride,
+                    const int16_t *x, int32_t *y, int accumulate)
+{
+    const unsigned char *w = (const unsigned char *)wv;
+    const uint32_t rest = cols % 4u, full = cols - rest, r4 = rows - rows % 4u;
+    if (!words_ok(w, x, stride) || accumulate || full < 8u || r4 == 0) {
+        gemv16_c(w, rows, cols, stride, x, y, accumulate);
+        return;
+    }
+    const size_t rb = 2u * (size_t)stride; /* bytes per row */
+    gemv16_rows4(w, r4, full, stride, x, y);
+    gemv16_c(w + r4 * rb, rows - r4, full, stride, x, y + r4, 0);
+    if (rest)
+        for (uint32_t r = 0; r < rows; r++)
+            y[r] += dot16(w + r * rb + 2u * full, x + full, rest);
 }
 
 void av_gemv2_s16s16(const void *wv, uint32_t rows, uint32_t cols, uint32_t stride,
@@ -551,67 +513,30 @@ void av_gemv2_s16s16(const void *wv, uint32_t rows, uint32_t cols, uint32_t stri
                      int accumulate)
 {
     const unsigned char *w = (const unsigned char *)wv;
-    if (!words_ok(w, w, stride) || cols < 4u) { /* xa, xb are copied: any alignment */
+    const uint32_t rest = cols % 4u, full = cols - rest, r2 = rows - rows % 2u;
+    if (!words_ok(w, w, stride) || accumulate || full < 8u || r2 == 0) {
         gemv16_c(w, rows, cols, stride, xa, ya, accumulate);
         gemv16_c(w, rows, cols, stride, xb, yb, accumulate);
         return;
     }
-    /* xb 512 bytes after xa, so one base register reaches both. */
+    /* xa's columns, then xb's 512 bytes on: one base register reaches both
+     * (so xa and xb may lie anywhere). */
     int16_t xp[2u * AV_KERNEL_MAX_COLS] __attribute__((aligned(8)));
-    const uint32_t rest = cols % 4u, full = cols - rest;
     memcpy(xp, xa, 2u * full);
     memcpy(xp + AV_KERNEL_MAX_COLS, xb, 2u * full);
     const size_t rb = 2u * (size_t)stride;
-    const int16_t *xend = xp + full;
-    uint32_t r = 0;
-    if (!accumulate && stride == cols && rest == 0 && cols >= 8u && rows >= 2u) {
-        r = rows - rows % 2u;
-        gemv16x2_rows2(w, r, cols, xp, ya, yb);
-    }
-    for (; r + 2u <= rows; r += 2u) {
-        const unsigned char *w0 = w + r * rb, *w1 = w0 + rb;
-        int32_t a0 = 0, b0 = 0, a1 = 0, b1 = 0, xa0, xa1, xb0, xb1, t0, t1;
-        const int16_t *q = xp;
-        /* 14 instructions per 16 multiply-adds: each weight pair serves
-         * both vectors (14 registers). */
-        __asm__ volatile(
-            "1:\n\t"
-            "ldrd   %[xb0], %[xb1], [%[q], #512]\n\t"
-            "ldrd   %[xa0], %[xa1], [%[q]], #8\n\t"
-            "ldrd   %[t0], %[t1], [%[w0]], #8\n\t"
-            "smlad  %[a0], %[t0], %[xa0], %[a0]\n\t"
-            "smlad  %[a0], %[t1], %[xa1], %[a0]\n\t"
-            "smlad  %[b0], %[t0], %[xb0], %[b0]\n\t"
-            "smlad  %[b0], %[t1], %[xb1], %[b0]\n\t"
-            "ldrd   %[t0], %[t1], [%[w1]], #8\n\t"
-            "smlad  %[a1], %[t0], %[xa0], %[a1]\n\t"
-            "smlad  %[a1], %[t1], %[xa1], %[a1]\n\t"
-            "smlad  %[b1], %[t0], %[xb0], %[b1]\n\t"
-            "smlad  %[b1], %[t1], %[xb1], %[b1]\n\t"
-            "cmp    %[q], %[end]\n\t"
-            "blo    1b\n\t"
-            : [a0] "+r"(a0), [b0] "+r"(b0), [a1] "+r"(a1), [b1] "+r"(b1), [w0] "+r"(w0),
-              [w1] "+r"(w1), [q] "+r"(q), [xa0] "=&r"(xa0), [xa1] "=&r"(xa1),
-              [xb0] "=&r"(xb0), [xb1] "=&r"(xb1), [t0] "=&r"(t0), [t1] "=&r"(t1)
-            : [end] "r"(xend)
-            : "cc", "memory");
-        ya[r] = accumulate ? ya[r] + a0 : a0;
-        yb[r] = accumulate ? yb[r] + b0 : b0;
-        ya[r + 1u] = accumulate ? ya[r + 1u] + a1 : a1;
-        yb[r + 1u] = accumulate ? yb[r + 1u] + b1 : b1;
-    }
-    if (r < rows) {
-        gemv16_c(w + r * rb, 1, full, stride, xa, ya + r, accumulate);
-        gemv16_c(w + r * rb, 1, full, stride, xb, yb + r, accumulate);
+    gemv16x2_rows2(w, r2, full, stride, xp, ya, yb);
+    if (r2 < rows) {
+        gemv16_c(w + r2 * rb, 1, full, stride, xa, ya + r2, 0);
+        gemv16_c(w + r2 * rb, 1, full, stride, xb, yb + r2, 0);
     }
     if (rest)
-        for (r = 0; r < rows; r++) {
+        for (uint32_t r = 0; r < rows; r++) {
             const unsigned char *wr = w + r * rb + 2u * full;
             ya[r] += dot16(wr, xa + full, rest);
             yb[r] += dot16(wr, xb + full, rest);
         }
 }
-
 #else /* portable */
 
 void av_gemv_s16s16(const void *w, uint32_t rows, uint32_t cols, uint32_t stride,

@@ -305,22 +305,25 @@ void av_quantize(const float *v, uint32_t n, float up, int16_t *q)
         q[i] = q15_of(v[i], up);
 }
 
+/* y (+)= the sums of columns c0 .. c0 + n - 1 (n <= 256) of an int8 matrix,
+ * through the kernel of its storage (kernels.h). */
+static void gemv_cols(const av_matrix *m, uint32_t c0, uint32_t n, const int16_t *x, int32_t *y,
+                      int acc)
+{
+    if (m->dtype == AV_DTYPE_I16)
+        av_gemv_s16s16((const unsigned char *)m->w + 2u * c0, m->rows, n, m->cols, x + c0, y, acc);
+    else
+        av_gemv_s8s16((const int8_t *)m->w + c0, m->rows, n, m->cols, x + c0, y, acc);
+}
+
 /* y = the sums of columns c0 .. c0 + n - 1 of an int8 matrix (stored as
  * int8 or int16), n <= 512: one kernel call per 256 columns, exact in int32. */
 static void gemv_block(const av_matrix *m, uint32_t c0, uint32_t n, const int16_t *x, int32_t *y)
 {
     const uint32_t first = n < AV_KERNEL_MAX_COLS ? n : AV_KERNEL_MAX_COLS;
-    if (m->dtype == AV_DTYPE_I16) {
-        const unsigned char *w = (const unsigned char *)m->w + 2u * c0;
-        av_gemv_s16s16(w, m->rows, first, m->cols, x + c0, y, 0);
-        if (n > first)
-            av_gemv_s16s16(w + 2u * first, m->rows, n - first, m->cols, x + c0 + first, y, 1);
-        return;
-    }
-    const int8_t *w = (const int8_t *)m->w + c0;
-    av_gemv_s8s16(w, m->rows, first, m->cols, x + c0, y, 0);
+    gemv_cols(m, c0, first, x, y, 0);
     if (n > first)
-        av_gemv_s8s16(w + first, m->rows, n - first, m->cols, x + c0 + first, y, 1);
+        gemv_cols(m, c0 + first, n - first, x, y, 1);
 }
 
 /* 1 if any of x[0 .. n-1] is not zero (a word of two at a time). */
@@ -346,30 +349,30 @@ static void gemv_q(const av_matrix *m, const int16_t *x, int32_t *y)
 
 /* ---------------------------------------------------------------- LSTM */
 
+#if AV_SIMD32
+/* The two-input version of gemv_cols (Cortex-M only: kernels.h). */
+static void gemv2_cols(const av_matrix *m, uint32_t c0, uint32_t n, const int16_t *a,
+                       const int16_t *b, int32_t *ya, int32_t *yb, int acc)
+{
+    if (m->dtype == AV_DTYPE_I16)
+        av_gemv2_s16s16((const unsigned char *)m->w + 2u * c0, m->rows, n, m->cols, a + c0, b + c0,
+                        ya, yb, acc);
+    else
+        av_gemv2_s8s16((const int8_t *)m->w + c0, m->rows, n, m->cols, a + c0, b + c0, ya, yb, acc);
+}
+#endif
+
 void av_lstm_input2(const av_lstm *l, const void *xa, const void *xb, void *wa, void *wb)
 {
 #if AV_SIMD32
-    if (l->W.dtype == AV_DTYPE_I16) {
-        const av_matrix *m = &l->W;
-        const unsigned char *w = (const unsigned char *)m->w;
-        const int16_t *a = (const int16_t *)xa, *b = (const int16_t *)xb;
-        const uint32_t cols = m->cols, first = cols < AV_KERNEL_MAX_COLS ? cols : AV_KERNEL_MAX_COLS;
-        av_gemv2_s16s16(w, m->rows, first, cols, a, b, (int32_t *)wa, (int32_t *)wb, 0);
-        if (cols > first)
-            av_gemv2_s16s16(w + 2u * first, m->rows, cols - first, cols, a + first, b + first,
-                            (int32_t *)wa, (int32_t *)wb, 1);
-        return;
-    }
-    if (l->W.dtype == AV_DTYPE_I8) {
+    if (l->W.dtype != AV_DTYPE_F32) {
         /* one pass over the weights for both inputs (kernels.h) */
-        const av_matrix *m = &l->W;
-        const int8_t *w = (const int8_t *)m->w;
         const int16_t *a = (const int16_t *)xa, *b = (const int16_t *)xb;
-        const uint32_t cols = m->cols, first = cols < AV_KERNEL_MAX_COLS ? cols : AV_KERNEL_MAX_COLS;
-        av_gemv2_s8s16(w, m->rows, first, cols, a, b, (int32_t *)wa, (int32_t *)wb, 0);
+        int32_t *ya = (int32_t *)wa, *yb = (int32_t *)wb;
+        const uint32_t cols = l->W.cols, first = cols < AV_KERNEL_MAX_COLS ? cols : AV_KERNEL_MAX_COLS;
+        gemv2_cols(&l->W, 0, first, a, b, ya, yb, 0);
         if (cols > first)
-            av_gemv2_s8s16(w + first, m->rows, cols - first, cols, a + first, b + first,
-                           (int32_t *)wa, (int32_t *)wb, 1);
+            gemv2_cols(&l->W, first, cols - first, a, b, ya, yb, 1);
         return;
     }
 #endif

@@ -32,10 +32,14 @@ again in C). The output is deterministic and names no library version:
 rerunning it must give the committed file byte for byte
 (tests/python/test_gate_lut.py).
 """
-import argparse
+import os
 import sys
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from ctable import c_float  # noqa: E402  (beside this script)
+import ctable  # noqa: E402
 
 STEPS = 32               # segments per unit of v
 LIMIT = 12               # v is clamped to [-LIMIT, LIMIT]
@@ -186,14 +190,6 @@ def check(m):
         sys.exit("gen_gate_lut: values outside [2^-17, 1 - 2^-17]: %r" % m)
 
 
-def c_float(v):
-    """Shortest decimal that reads back as the same float32, as a C literal."""
-    text = np.format_float_scientific(np.float32(v), unique=True, trim="0")
-    mantissa, exponent = text.split("e")
-    if "." not in mantissa:
-        mantissa += ".0"
-    return "%se%s%sf" % (mantissa, exponent[0], exponent[1:].lstrip("0") or "0")
-
 
 def render(lut):
     m = measure(lut)
@@ -240,15 +236,7 @@ def render(lut):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("-o", "--output", help="write here instead of stdout")
-    args = ap.parse_args()
-    text = render(design())
-    if args.output:
-        with open(args.output, "w", encoding="ascii", newline="\n") as f:
-            f.write(text)
-    else:
-        sys.stdout.write(text)
+    ctable.main(__doc__.splitlines()[0], lambda: render(design()))
 
 
 if __name__ == "__main__":

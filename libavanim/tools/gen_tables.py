@@ -9,11 +9,15 @@ float32. Its measured response (of the float32 taps) goes into the file's
 header comment. The output is deterministic and names no library version:
 rerunning it must give the committed file byte for byte.
 """
-import argparse
+import os
 import sys
 
 import numpy as np
 import scipy.signal
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from ctable import c_float  # noqa: E402  (beside this script)
+import ctable  # noqa: E402
 
 TAPS = 161
 CUTOFF_HZ = 7400.0
@@ -49,14 +53,6 @@ def measure(h32):
     return ripple, atten, gains
 
 
-def c_float(v):
-    """Shortest decimal that reads back as the same float32, as a C literal."""
-    text = np.format_float_scientific(np.float32(v), unique=True, trim="0")
-    mantissa, exponent = text.split("e")
-    if "." not in mantissa:
-        mantissa += ".0"
-    return "%se%s%sf" % (mantissa, exponent[0], exponent[1:].lstrip("0") or "0")
-
 
 def render(h32):
     ripple, atten, gains = measure(h32)
@@ -90,15 +86,7 @@ def render(h32):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("-o", "--output", help="write here instead of stdout")
-    args = ap.parse_args()
-    text = render(design())
-    if args.output:
-        with open(args.output, "w", encoding="ascii", newline="\n") as f:
-            f.write(text)
-    else:
-        sys.stdout.write(text)
+    ctable.main(__doc__.splitlines()[0], lambda: render(design()))
 
 
 if __name__ == "__main__":

@@ -49,6 +49,21 @@ static int16_t act(int mode)
 
 static int failures_reported;
 
+/* 1 if y equals ref row for row; the first mismatches are printed. */
+static int rows_match(const char *kernel, const int32_t *y, const int64_t *ref, uint32_t rows,
+                      uint32_t cols, uint32_t stride, int mode, int accumulate)
+{
+    int ok = 1;
+    for (uint32_t r = 0; r < rows; r++)
+        if ((int64_t)y[r] != ref[r]) {
+            ok = 0;
+            if (failures_reported++ < 10)
+                fprintf(stderr, "%s: rows %u cols %u stride %u mode %d acc %d: y[%u] = %ld, expected %lld\n",
+                        kernel, rows, cols, stride, mode, accumulate, r, (long)y[r], (long long)ref[r]);
+        }
+    return ok;
+}
+
 /* One case: returns 1 if every row matched. */
 static int run_case(uint32_t rows, uint32_t cols, uint32_t stride, int mode, int accumulate)
 {
@@ -93,22 +108,10 @@ static int run_case(uint32_t rows, uint32_t cols, uint32_t stride, int mode, int
     memcpy(y16, y, rows * sizeof *y);
     av_gemv_s8s16(w, rows, cols, stride, x, y, accumulate);
     av_gemv_s16s16(w16 + odd, rows, cols, stride, x, y16, accumulate);
-    for (uint32_t r = 0; r < rows; r++)
-        if ((int64_t)y16[r] != ref[r]) {
-            ok = 0;
-            if (failures_reported++ < 10)
-                fprintf(stderr, "s16: rows %u cols %u stride %u mode %d acc %d: y[%u] = %ld, expected %lld\n",
-                        rows, cols, stride, mode, accumulate, r, (long)y16[r], (long long)ref[r]);
-        }
+    ok &= rows_match("s8", y, ref, rows, cols, stride, mode, accumulate);
+    ok &= rows_match("s16", y16, ref, rows, cols, stride, mode, accumulate);
     free(w16);
     free(y16);
-    for (uint32_t r = 0; r < rows; r++)
-        if ((int64_t)y[r] != ref[r]) {
-            ok = 0;
-            if (failures_reported++ < 10)
-                fprintf(stderr, "rows %u cols %u stride %u mode %d acc %d: y[%u] = %ld, expected %lld\n",
-                        rows, cols, stride, mode, accumulate, r, (long)y[r], (long long)ref[r]);
-        }
     free(w);
     free(x);
     free(y);
