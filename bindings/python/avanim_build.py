@@ -146,6 +146,7 @@ typedef struct {
     uint32_t weights_bytes, macs_per_frame_exact, macs_per_frame_streaming;
     const char *meta;
     uint32_t meta_len;
+    uint32_t n_gates;
 } avanim_model_info;
 
 size_t avanim_model_get_size(void);

@@ -51,6 +51,7 @@ extern "C" {
 #define AVANIM_MAX_KVB 9          /* K_VB, AAM vectors predicted per window */
 #define AVANIM_MAX_AAM 64         /* D_V, AAM parameters */
 #define AVANIM_MAX_LANDMARKS 48   /* landmarks of the reference face */
+#define AVANIM_MAX_GATES 4        /* gate heads of section GATE (format 1.3) */
 
 /* Result codes. 0 is success; each failure has its own code. */
 enum {
@@ -121,6 +122,7 @@ typedef struct {
     uint32_t macs_per_frame_streaming;
     const char *meta;         /* JSON provenance text from the META section, or NULL */
     uint32_t meta_len;        /* its length in bytes (not NUL-terminated) */
+    uint32_t n_gates;         /* gate heads (section GATE): 0 = none; 2 = lips shut, at rest */
 } avanim_model_info;
 
 size_t avanim_model_get_size(void);

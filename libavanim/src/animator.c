@@ -30,7 +30,7 @@ typedef struct {
     uint32_t scratch;               /* int32 sums (or f32 gates) of one step or layer */
     uint32_t x2, x2b, wx2;          /* pair 2 inputs (2*H1 each) of two steps; their W x (2 x 4*H2) */
     uint32_t h2, dense, dq;         /* 2*H2; D floats; D activations (int8) */
-    uint32_t y, acc, raw;           /* K_VB x D_V; K_VB x D_V; C */
+    uint32_t y, yg, acc, raw;       /* K_VB x D_V; K_VB x G gate logits; K_VB x (D_V + G); C */
     uint32_t frame;                 /* the frame being made, copied out bytewise */
     uint32_t total;
 } layout;
@@ -79,8 +79,10 @@ static void make_layout(const avanim_model *m, int schedule, int with_ring, layo
     /* a dense layer wider than 512 columns sums in int64 (nnet.c) */
     const uint32_t d1 = m->dense.output * (m->dense.input > 512u ? 4u : 1u);
     const uint32_t d2 = m->out.output * (m->out.input > 512u ? 4u : 1u);
+    const uint32_t d3 = m->gate.output * (m->gate.input > 512u ? 4u : 1u);
     sc = d1 > sc ? d1 : sc;
     sc = d2 > sc ? d2 : sc;
+    sc = d3 > sc ? d3 : sc;
     uint32_t cur = (uint32_t)sizeof(struct avanim_animator);
     L->mfcc = grab(&cur, av_mfcc_size(&m->mfcc));
     L->decim = grab(&cur, av_decim3_size());
@@ -107,7 +109,8 @@ static void make_layout(const avanim_model *m, int schedule, int with_ring, layo
     L->dense = grab(&cur, F * m->dense.output);
     L->dq = grab(&cur, 2u * m->dense.output);
     L->y = grab(&cur, F * m->k_vb * m->n_aam);
-    L->acc = grab(&cur, F * m->k_vb * m->n_aam);
+    L->yg = grab(&cur, F * m->k_vb * m->n_gates);
+    L->acc = grab(&cur, F * m->k_vb * (m->n_aam + m->n_gates));
     L->raw = grab(&cur, F * C);
     L->frame = grab(&cur, sizeof(avanim_frame));
     L->total = (cur + 15u) & ~15u;
@@ -279,6 +282,8 @@ static void run_window(avanim_animator *a, int64_t w)
         din = dq;
     }
     av_dense_run(&m->out, din, fl(a, a->lay.y), scratch);
+    if (m->n_gates)
+        av_dense_run(&m->gate, din, fl(a, a->lay.yg), scratch);
     a->carried = 1;
 }
 
@@ -301,23 +306,26 @@ static int frame_finite(const avanim_model *m, const avanim_frame *f)
 static int accumulate(avanim_animator *a, int64_t w, unsigned char *out)
 {
     const avanim_model *m = a->model;
-    const uint32_t kvb = m->k_vb, D = m->n_aam, half = kvb / 2u;
-    const float *y = cfl(a, a->lay.y);
+    const uint32_t kvb = m->k_vb, D = m->n_aam, G = m->n_gates, half = kvb / 2u;
+    const uint32_t DG = D + G; /* an accumulator: the AAM vector, then the gate logits */
+    const float *y = cfl(a, a->lay.y), *yg = cfl(a, a->lay.yg);
     float *acc = fl(a, a->lay.acc);
 
     for (uint32_t k = 0; k < kvb; k++) {
         int64_t n = w + (int64_t)k - (int64_t)half;
         if (n < 0)
             continue;
-        float *slot = acc + (size_t)ring_slot(n, kvb) * D;
+        float *slot = acc + (size_t)ring_slot(n, kvb) * DG;
         for (uint32_t j = 0; j < D; j++)
             slot[j] += y[(size_t)k * D + j];
+        for (uint32_t g = 0; g < G; g++)
+            slot[D + g] += yg[(size_t)k * G + g];
     }
 
     int64_t done = w - (int64_t)half;
     if (done < 0)
         return 0;
-    float *slot = acc + (size_t)ring_slot(done, kvb) * D;
+    float *slot = acc + (size_t)ring_slot(done, kvb) * DG;
     const float inv = 1.0f / (float)kvb;
     avanim_frame *f = (avanim_frame *)(void *)((unsigned char *)a + a->lay.frame);
     memset(f, 0, sizeof *f);
@@ -326,7 +334,9 @@ static int accumulate(avanim_animator *a, int64_t w, unsigned char *out)
                  m->mfcc.sample_rate;
     for (uint32_t j = 0; j < D; j++)
         f->aam[j] = slot[j] * inv;
-    memset(slot, 0, D * sizeof *slot);
+    if (G)
+        av_gates_apply(m, slot + D, inv, f->aam);
+    memset(slot, 0, DG * sizeof *slot);
     av_aam_synthesize(m, f->aam, f->landmarks, f->controls);
     a->next_out = (uint64_t)done + 1u;
     if (!frame_finite(m, f)) {

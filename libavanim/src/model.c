@@ -345,6 +345,41 @@ static int parse_aams(avanim_model *m, const section *s, const uint8_t *base)
     return finish(&r);
 }
 
+/* Section GATE: header (in, n_gates, k_vb, dtype), then W (k_vb*G x in,
+ * weight type dtype: DOUT's family), bias, poses (G x n_aam), lo, hi;
+ * 0 <= lo < hi <= 1 for each ramp. The layer reads what DOUT reads. */
+static int parse_gate(avanim_model *m, const section *s, const uint8_t *base)
+{
+    reader r = {base, s->off, s->size, 0, 0};
+    const uint8_t *h = take(&r, 16);
+    int err = AVANIM_OK;
+    if (!h)
+        return r.err;
+    uint32_t in = rd32(h), G = rd32(h + 4), kvb = rd32(h + 8), dtype = rd32(h + 12);
+    if (G > AVANIM_MAX_GATES)
+        return AVANIM_ERR_MODEL_LIMIT;
+    if (G == 0 || in != m->dense.output || kvb != m->k_vb)
+        return AVANIM_ERR_MODEL_DIM;
+    if ((dtype != AV_DTYPE_F32 && dtype != AV_DTYPE_I8 && dtype != AV_DTYPE_I16) ||
+        (dtype == AV_DTYPE_F32) != (m->out.W.dtype == AV_DTYPE_F32))
+        return AVANIM_ERR_MODEL_TYPE;
+    av_dense *d = &m->gate;
+    d->input = in;
+    d->output = kvb * G;
+    d->activation = AV_ACT_LINEAR;
+    if ((err = take_matrix(&r, &d->W, d->output, in, dtype, 0)) != AVANIM_OK)
+        return err;
+    if (!(d->bias = take_floats(&r, d->output, &err)) ||
+        !(m->gate_poses = take_floats(&r, G * m->n_aam, &err)) ||
+        !(m->gate_lo = take_floats(&r, G, &err)) || !(m->gate_hi = take_floats(&r, G, &err)))
+        return err;
+    for (uint32_t g = 0; g < G; g++)
+        if (!(m->gate_lo[g] >= 0.0f && m->gate_lo[g] < m->gate_hi[g] && m->gate_hi[g] <= 1.0f))
+            return AVANIM_ERR_MODEL_VALUE;
+    m->n_gates = G;
+    return finish(&r);
+}
+
 /* Header and section table: everything about the container. */
 static int parse_container(const uint8_t *b, size_t blob_size, section *sec, uint32_t *n_out)
 {
@@ -477,7 +512,11 @@ static int parse(avanim_model *m, const uint8_t *b, size_t blob_size)
     m->dense_up = pow2f(m->dense_exp);
     m->l1f.down = m->l1b.down = pow2f(-m->input_exp);
     m->l2f.down = m->l2b.down = m->dense.down = AV_Q15_DOWN;
-    m->out.down = pow2f(-m->dense_exp);
+    m->out.down = m->gate.down = pow2f(-m->dense_exp);
+
+    const section *gate = find(sec, n, "GATE");
+    if (gate && (err = parse_gate(m, gate, b)) != AVANIM_OK)
+        return err;
 
     const section *meta = find(sec, n, "META");
     m->meta = meta ? (const char *)(b + meta->off) : NULL;
@@ -490,6 +529,9 @@ static int parse(avanim_model *m, const uint8_t *b, size_t blob_size)
                  4u * 7u * layers[i]->hidden;
     bytes += matrix_bytes(&m->dense.W) + 4u * m->dense.output;
     bytes += matrix_bytes(&m->out.W) + 4u * m->out.output;
+    if (m->n_gates)
+        bytes += matrix_bytes(&m->gate.W) + 4u * m->gate.output +
+                 4u * m->n_gates * (m->n_aam + 2u);
     m->weights_bytes = bytes;
     return AVANIM_OK;
 }
@@ -549,7 +591,8 @@ int avanim_model_get_info(const avanim_model *m, avanim_model_info *info)
     info->weights_bytes = m->weights_bytes;
 
     uint32_t s = m->stride, w = m->window, R = m->right, L = m->left;
-    uint32_t head = m->dense.input * m->dense.output + m->out.input * m->out.output;
+    uint32_t head = m->dense.input * m->dense.output + m->out.input * m->out.output +
+                    m->gate.input * m->gate.output;
     uint32_t l1 = lstm_macs(&m->l1f), l2 = lstm_macs(&m->l2f);
     uint32_t wx1 = 4u * m->l1f.hidden * m->l1f.input; /* W x of pair 1, one direction */
     /* Per output frame (one window per output frame). The exact schedule
@@ -561,5 +604,6 @@ int avanim_model_get_info(const avanim_model *m, avanim_model_info *info)
     info->macs_per_frame_streaming = s * l1 + (R + s) * (l1 - wx1) + s * wx1 + (s + R + 1u) * l2 + head;
     info->meta = m->meta;
     info->meta_len = m->meta_len;
+    info->n_gates = m->n_gates;
     return AVANIM_OK;
 }

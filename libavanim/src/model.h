@@ -62,6 +62,13 @@ struct avanim_model {
     uint32_t quant;            /* 1: int8 weights (I8 or I16), int16 activations (all layers) */
     int32_t input_exp, dense_exp; /* section QACT (quant only) */
     float input_up, dense_up;  /* 2^input_exp, 2^dense_exp */
+    /* Section GATE (optional, format 1.3): n_gates logistic heads on DNS1's
+     * float output (gate: f32, k_vb * n_gates rows, row k*n_gates + g), each
+     * pulling the frame to its pose (n_gates x n_aam) by its ramp
+     * (docs/inference.md section 5). */
+    uint32_t n_gates;
+    av_dense gate;
+    const float *gate_poses, *gate_lo, *gate_hi;
 };
 
 #define AV_MODEL_MAGIC 0x4d4f444cu /* "LDOM": marks a validated model */
@@ -83,6 +90,12 @@ void av_lstm_step(const av_lstm *l, const void *x, const void *wx, void *h, floa
 /* y = act(W x + b), y float. scratch: int8 only, `output` int32, or
  * 4 * output int32 (16-aligned) when W has more than 512 columns. */
 void av_dense_run(const av_dense *d, const void *x, float *y, int32_t *scratch);
+/* Section GATE on one output frame (docs/inference.md section 5): sums
+ * holds the n_gates logit sums of its K_VB windows, inv = 1 / K_VB. Gate g,
+ * in order: p = sigmoid(sums[g] * inv) (the network's own sigmoid: the
+ * table for int8, exp_gate for f32), w = clip((p - lo) / (hi - lo), 0, 1),
+ * aam[j] += w * (pose[j] - aam[j]). */
+void av_gates_apply(const struct avanim_model *m, const float *sums, float inv, float *aam);
 
 /* mfcc.c: c = (c - NORM mean) * NORM inv_std in place, n_ceps values: the one
  * normalisation of the animator and of the avanim_mfcc_* front end. */

@@ -509,6 +509,24 @@ void av_lstm_step(const av_lstm *l, const void *x, const void *wx, void *h, floa
 
 /* --------------------------------------------------------------- dense */
 
+void av_gates_apply(const struct avanim_model *m, const float *sums, float inv, float *aam)
+{
+    const uint32_t D = m->n_aam;
+    uint32_t key = AV_KEY_12;
+    AV_OPAQUE(key);
+    for (uint32_t g = 0; g < m->n_gates; g++) {
+        const float z = sums[g] * inv;
+        const float p = m->quant ? sigmoid_q(z, key) : sigmoid(z);
+        const float lo = m->gate_lo[g], hi = m->gate_hi[g];
+        float w = (p - lo) / (hi - lo);
+        w = w > 0.0f ? w : 0.0f; /* a NaN goes to 0: no pull */
+        w = w < 1.0f ? w : 1.0f;
+        const float *pose = m->gate_poses + (size_t)g * D;
+        for (uint32_t j = 0; j < D; j++)
+            aam[j] = aam[j] + w * (pose[j] - aam[j]);
+    }
+}
+
 void av_dense_run(const av_dense *d, const void *x, float *y, int32_t *scratch)
 {
     const int relu = d->activation == AV_ACT_RELU;

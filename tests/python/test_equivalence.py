@@ -233,6 +233,9 @@ CHAIN_MODELS: dict[str, dict[str, Any]] = {
     # hop < N/2: frame -1 would overlap the signal, but negative frames are the silence vector
     "h12-N400-H100": dict(hidden1=12, hidden2=12, dense=16, n_aam=5, conf=Conf(frame_len=400, hop=100),
                           window=15, left=8, right=6, stride=3),
+    # section GATE: two gates (the trained models' closure and rest), and four with k_vb 5
+    "h16-gates2": dict(hidden1=16, hidden2=16, dense=32, gates=2),
+    "h12-gates4-k5-s2": dict(hidden1=12, hidden2=12, dense=24, n_aam=7, k_vb=5, stride=2, gates=4),
 }
 
 
@@ -274,6 +277,8 @@ INT8_MODELS: dict[str, dict[str, Any]] = {
     "h32-w33": dict(hidden1=32, hidden2=32, dense=64),
     "h16x24-asym": dict(hidden1=16, hidden2=24, dense=48, window=27, left=20, right=6, stride=2),
     "h8-dense600": dict(hidden1=8, hidden2=8, dense=600, n_aam=6),  # DOUT over 512 columns
+    "h16-gates2": dict(hidden1=16, hidden2=16, dense=32, gates=2),
+    "h8-dense600-gates3": dict(hidden1=8, hidden2=8, dense=600, n_aam=6, gates=3),
 }
 
 

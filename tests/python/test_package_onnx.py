@@ -118,3 +118,34 @@ def test_shipped_model_reproduces_its_float_export(avanim_pkg: ModuleType, name:
             ref = getattr(fo, k)
             err = float(np.abs(getattr(ff, k) - ref).max() / max(1.0, float(np.std(ref))))
             assert err < 1e-4, (name, k, err)
+
+
+@pytest.mark.parametrize("int8", [False, True])
+def test_gated_model_onnx_equals_c(avanim_pkg: ModuleType, grid_sentence: np.ndarray, tmp_path,
+                                   int8: bool, measurements: dict) -> None:
+    """A model with section GATE: the ONNX graph's second output (the gate
+    logits) averaged and applied in Python gives the C core's frames."""
+    from avanim_train.avm import write_avm
+    from avanim_train.onnx_export import export_onnx
+    from avanim_train.randmodel import random_model
+
+    fm = random_model(16, 16, 32, gates=2, seed=8)
+    m = random_model(16, 16, 32, gates=2, seed=8, int8=int8)
+    (tmp_path / "g.avm").write_bytes(write_avm(m))
+    export_onnx(fm, tmp_path / "g.onnx")
+    assert avanim_pkg.info(tmp_path / "g.avm")["n_gates"] == 2
+    x = grid_sentence[:48000]
+    with avanim_pkg.Animator(tmp_path / "g.avm", schedule="exact") as c, \
+            avanim_pkg.Animator(tmp_path / "g.avm", backend="onnx") as o:
+        fc, fo = c.animate(x), o.animate(x)
+    assert len(fc) == len(fo) > 50
+    err = _rmse_over_std(fc.aam, fo.aam)
+    measurements[f"package ORT float vs C {'int8' if int8 else 'float'}, gated model: aam RMSE/std"] = err
+    assert err < (INT8_TOL if int8 else 1e-5), err
+    # and the gates really act: without them (ONNX aam output alone) the frames differ
+    import dataclasses
+    (tmp_path / "bare.avm").write_bytes(write_avm(dataclasses.replace(fm, gates=None)))
+    export_onnx(dataclasses.replace(fm, gates=None), tmp_path / "bare.onnx")
+    with avanim_pkg.Animator(tmp_path / "bare.avm", backend="onnx") as b:
+        fb = b.animate(x)
+    assert _rmse_over_std(fb.aam, fo.aam) > 0.1

@@ -48,6 +48,7 @@ __all__ = [
     "Control",
     "Aam",
     "Qact",
+    "Gates",
     "AvmModel",
     "write_avm",
     "read_avm",
@@ -68,6 +69,7 @@ MAGIC = b"AVMF"
 VERSION_MAJOR = 1
 VERSION_MINOR = 1  # 1.1: the optional section QACT
 VERSION_MINOR_INT16 = 2  # 1.2: weight type 2 (int16-stored int8), written only where used
+VERSION_MINOR_GATE = 3  # 1.3: the optional section GATE, written only where used
 HEADER_SIZE = 64
 TABLE_ENTRY_SIZE = 16
 MAX_SECTIONS = 32
@@ -103,6 +105,7 @@ REQUIRED_TAGS = ("CONF", "NORM", "L1FW", "L1BW", "L2FW", "L2BW", "DNS1", "DOUT",
 LSTM_TAGS = ("L1FW", "L1BW", "L2FW", "L2BW")
 CONF_SIZE = 72
 N_CONTROLS = 3
+MAX_GATES = 4  # AVANIM_MAX_GATES
 
 
 def _align(n: int) -> int:
@@ -238,6 +241,28 @@ class Aam:
 
 
 @dataclass
+class Gates:
+    """Section ``GATE`` (format 1.3): G logistic outputs beside DOUT that pull
+    the predicted AAM vector to fixed poses (docs/inference.md section 5).
+
+    ``layer`` is a linear layer of ``K_VB*G`` outputs (row ``k*G + g``:
+    window frame k, gate g) that reads what DOUT reads, with DOUT's weight
+    type (f32, or int8 stored as int8 or int16). Per output frame the K_VB
+    logits of gate g are averaged like the AAM vectors, then ``p =
+    sigmoid(mean)``, ``w = clip((p - lo[g]) / (hi[g] - lo[g]), 0, 1)`` and
+    ``a <- a + w * (poses[g] - a)``, for g = 0 .. G-1 in order."""
+
+    layer: DenseLayer
+    poses: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @property
+    def n_gates(self) -> int:
+        return int(self.poses.shape[0])
+
+
+@dataclass
 class Qact:
     """Section ``QACT``: the activation scales of an int8 model. The network
     input is quantized as ``round(z * 2**input_exp)``, the input of DOUT (the
@@ -273,6 +298,7 @@ class AvmModel:
     meta: dict[str, Any] | None = None
     extra: dict[str, bytes] = field(default_factory=dict)
     qact: Qact | None = None
+    gates: Gates | None = None
 
     @property
     def hidden1(self) -> int:
@@ -402,6 +428,8 @@ def quantize(model: AvmModel) -> AvmModel:
         l2bw=_quantize_lstm(model.l2bw),
         dns1=_quantize_dense(model.dns1),
         dout=_quantize_dense(model.dout),
+        gates=(None if model.gates is None else
+               dataclasses.replace(model.gates, layer=_quantize_dense(model.gates.layer))),
     )
     if q.qact is None:
         q.qact = activation_exponents(q)
@@ -536,6 +564,51 @@ def _aams_bytes(aam: Aam) -> bytes:
     return s.data
 
 
+def _gate_bytes(g: Gates, conf: Conf, dense: int) -> bytes:
+    G, lay = g.n_gates, g.layer
+    if lay.activation != ACT_LINEAR:
+        raise ValueError("GATE: the gate layer is linear")
+    s = _SectionWriter(struct.pack("<4I", dense, G, conf.k_vb, lay.dtype))
+    s.matrix(lay.W, lay.dtype, lay.W_scale, (conf.k_vb * G, dense), "GATE.W")
+    s.array(_vector(lay.bias, conf.k_vb * G, "GATE.bias"), "<f4")
+    if g.poses.shape != (G, conf.n_aam):
+        raise ValueError(f"GATE.poses: shape {g.poses.shape}, expected {(G, conf.n_aam)}")
+    s.array(g.poses, "<f4")
+    s.array(_vector(g.lo, G, "GATE.lo"), "<f4")
+    s.array(_vector(g.hi, G, "GATE.hi"), "<f4")
+    return s.data
+
+
+def _parse_gate(data: bytes, conf: Conf, dout: DenseLayer) -> Gates:
+    if len(data) < 16:
+        raise ValueError("GATE: section shorter than its 16-byte header")
+    n_in, G, k_vb, dtype = struct.unpack_from("<4I", data, 0)
+    if not 1 <= G <= MAX_GATES:
+        raise ValueError(f"GATE: {G} gates outside 1 .. {MAX_GATES}")
+    if n_in != dout.n_in or k_vb != conf.k_vb:
+        raise ValueError(f"dimensions disagree: GATE in {n_in} x k_vb {k_vb}, "
+                         f"DNS1 out {dout.n_in} x k_vb {conf.k_vb}")
+    if dtype not in (DTYPE_F32, DTYPE_INT8, DTYPE_INT16):
+        raise ValueError(f"GATE: unknown weight dtype {dtype}")
+    if (dtype == DTYPE_F32) != (dout.dtype == DTYPE_F32):
+        raise ValueError("mixed weight types: GATE must be f32 exactly when DOUT is")
+    r = _SectionReader(data, "GATE", 16)
+    w, ws = r.matrix(k_vb * G, n_in, dtype, "GATE.W")
+    bias = r.array(k_vb * G, "<f4")
+    poses = r.array(G * conf.n_aam, "<f4").reshape(G, conf.n_aam)
+    lo = r.array(G, "<f4")
+    hi = r.array(G, "<f4")
+    r.finish()
+    if dtype == DTYPE_F32:
+        _finite(w, "GATE.W")
+    for a, what in ((bias, "GATE.bias"), (poses, "GATE.poses"), (lo, "GATE.lo"), (hi, "GATE.hi")):
+        _finite(a, what)
+    if not (np.all(lo >= 0) and np.all(hi <= 1) and np.all(lo < hi)):
+        raise ValueError("GATE: each ramp needs 0 <= lo < hi <= 1")
+    return Gates(layer=DenseLayer(W=w, bias=bias, activation=ACT_LINEAR, dtype=dtype, W_scale=ws),
+                 poses=poses, lo=lo, hi=hi)
+
+
 def _norm_bytes(model: AvmModel) -> bytes:
     c = model.conf.n_ceps
     s = _SectionWriter()
@@ -584,14 +657,18 @@ def write_avm(model: AvmModel) -> bytes:
     sections.append(("AAMS", _aams_bytes(model.aam)))
     if model.qact is not None:
         sections.append(("QACT", struct.pack("<2i2I", model.qact.input_exp, model.qact.dense_exp, 0, 0)))
+    if model.gates is not None:
+        sections.append(("GATE", _gate_bytes(model.gates, model.conf, model.dense)))
     if model.meta is not None:
         sections.append(("META", json.dumps(model.meta, sort_keys=True).encode("utf-8")))
     for tag, data in model.extra.items():
-        if tag in REQUIRED_TAGS or tag in ("META", "QACT"):
+        if tag in REQUIRED_TAGS or tag in ("META", "QACT", "GATE"):
             raise ValueError(f"extra section {tag!r} clashes with a known tag")
         sections.append((tag, bytes(data)))
     layers = list(model.lstm_layers().values()) + [model.dns1, model.dout]
     minor = VERSION_MINOR_INT16 if any(x.dtype == DTYPE_INT16 for x in layers) else VERSION_MINOR
+    if model.gates is not None:
+        minor = VERSION_MINOR_GATE
     blob = _assemble(sections, minor)
     read_avm(blob)  # the writer never produces a file the reader refuses
     return blob
@@ -895,19 +972,21 @@ def read_avm(data: bytes) -> AvmModel:
             raise ValueError("QACT: reserved fields are not zero")
         qact = Qact(input_exp=ie, dense_exp=de)
 
+    gates = _parse_gate(sec("GATE"), conf, dout) if "GATE" in entries else None
+
     meta = None
     if "META" in entries:
         try:
             meta = json.loads(sec("META").decode("utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError) as e:
             raise ValueError(f"META: not UTF-8 JSON ({e})") from e
-    known = set(REQUIRED_TAGS) | {"META", "QACT"}
+    known = set(REQUIRED_TAGS) | {"META", "QACT", "GATE"}
     extra = {tag: sec(tag) for tag in entries if tag not in known}
 
     return AvmModel(conf=conf, norm_mean=norm_mean, norm_inv_std=norm_inv_std,
                     l1fw=layers["L1FW"], l1bw=layers["L1BW"], l2fw=layers["L2FW"],
                     l2bw=layers["L2BW"], dns1=dns1, dout=dout, aam=aam, meta=meta, extra=extra,
-                    qact=qact)
+                    qact=qact, gates=gates)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .avm import ACT_LINEAR, ACT_RELU, Aam, AvmModel, Conf, DenseLayer, LstmLayer, quantize
+from .avm import ACT_LINEAR, ACT_RELU, Aam, AvmModel, Conf, DenseLayer, Gates, LstmLayer, quantize
 
 
 class PeepholeLSTM(nn.Module):
@@ -74,6 +74,9 @@ class NetConfig:
     window: int = 33
     left: int = 16
     k_vb: int = 3
+    #: gate heads (section GATE): logits of "the lips are shut" (0) and "at
+    #: rest in a pause" (1) for each of the K_VB frames; 0 = none
+    n_gates: int = 0
 
     @property
     def right(self) -> int:
@@ -92,15 +95,25 @@ class AudioToAam(nn.Module):
         self.l2b = PeepholeLSTM(2 * cfg.hidden1, cfg.hidden2)
         self.dense = nn.Linear(2 * cfg.hidden2, cfg.dense)
         self.out = nn.Linear(cfg.dense, cfg.k_vb * cfg.n_aam)
+        G = getattr(cfg, "n_gates", 0)
+        if G:
+            self.gate = nn.Linear(cfg.dense, cfg.k_vb * G)
+            # where each gate pulls (AAM vectors) and its ramp: set by the trainer
+            self.register_buffer("gate_poses", torch.zeros(G, cfg.n_aam))
+            self.register_buffer("gate_ramp", torch.tensor([[0.3, 0.7]] * G))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x: (B, K_A, C) normalised MFCC windows -> (B, K_VB, D_V)."""
+        """x: (B, K_A, C) normalised MFCC windows -> (B, K_VB, D_V), or
+        (B, K_VB, D_V + G) with G gate logits after the AAM vector."""
         L = self.cfg.left
         h1 = torch.cat([self.l1f(x), self.l1b(x, reverse=True)], dim=2)
         h2f = self.l2f(h1[:, :L + 1], return_all=False)
         h2b = self.l2b(h1[:, L:], reverse=True, return_all=False)
         d = torch.relu(self.dense(torch.cat([h2f, h2b], dim=1)))
-        return self.out(d).view(-1, self.cfg.k_vb, self.cfg.n_aam)
+        y = self.out(d).view(-1, self.cfg.k_vb, self.cfg.n_aam)
+        if not getattr(self.cfg, "n_gates", 0):
+            return y
+        return torch.cat([y, self.gate(d).view(-1, self.cfg.k_vb, self.cfg.n_gates)], dim=2)
 
     def n_params(self) -> int:
         return sum(p.numel() for p in self.parameters())
@@ -112,6 +125,17 @@ def _lstm_layer(m: PeepholeLSTM) -> LstmLayer:
                      U=m.U.weight.detach().numpy().astype(f32),
                      bias=m.W.bias.detach().numpy().astype(f32),
                      peep=m.peep.detach().numpy().reshape(-1).astype(f32))
+
+
+def _gates(net: AudioToAam) -> Gates | None:
+    if not getattr(net.cfg, "n_gates", 0):
+        return None
+    f32 = np.float32
+    ramp = net.gate_ramp.detach().numpy().astype(f32)
+    layer = DenseLayer(W=net.gate.weight.detach().numpy().astype(f32),
+                       bias=net.gate.bias.detach().numpy().astype(f32), activation=ACT_LINEAR)
+    return Gates(layer=layer, poses=net.gate_poses.detach().numpy().astype(f32),
+                 lo=ramp[:, 0].copy(), hi=ramp[:, 1].copy())
 
 
 def to_avm(net: AudioToAam, conf: Conf, norm_mean: np.ndarray, norm_inv_std: np.ndarray,
@@ -140,5 +164,6 @@ def to_avm(net: AudioToAam, conf: Conf, norm_mean: np.ndarray, norm_inv_std: np.
         dout=DenseLayer(W=W_out, bias=b_out, activation=ACT_LINEAR),
         aam=aam,
         meta=meta,
+        gates=_gates(net),
     )
     return quantize(model) if int8 else model

@@ -433,6 +433,26 @@ def split_mouth_spec(spec: str) -> tuple[str, float, float]:
     return base, weights["close"], weights["open"]
 
 
+def split_gate_spec(spec: str) -> tuple[str, float]:
+    """``"co:2,5,9@0.1+close:8+gate:1"`` -> ``("co:2,5,9@0.1+close:8", 1.0)``:
+    the spec without its ``+gate:W`` term and W, the weight of the gate
+    heads' cross-entropy (0 when absent)."""
+    base, *terms = spec.split("+")
+    keep, w = [base], 0.0
+    for term in terms:
+        name, sep, value = term.partition(":")
+        if name != "gate":
+            keep.append(term)
+            continue
+        try:
+            w = float(value)
+        except ValueError:
+            raise ValueError(f"{spec!r}: the gate weight after '+gate:' must be a number") from None
+        if not w >= 0:
+            raise ValueError(f"{spec!r}: the gate weight must be >= 0")
+    return "+".join(keep), w
+
+
 def split_closure_spec(spec: str) -> tuple[str, float]:
     """``"co:2,5,9@0.1+close:4"`` -> ``("co:2,5,9@0.1", 4.0)``: the paper's loss
     and the weight of :func:`closure_loss` added to it (0 when absent)."""

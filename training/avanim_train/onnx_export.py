@@ -75,7 +75,9 @@ def _i64(name: str, values: list[int]) -> onnx.TensorProto:
 
 
 def build_onnx(model: AvmModel) -> onnx.ModelProto:
-    """The ONNX model of one window: ``features`` [1, K_A, C] -> ``aam`` [1, K_VB, D_V]."""
+    """The ONNX model of one window: ``features`` [1, K_A, C] -> ``aam`` [1, K_VB, D_V]
+    (and, for a model with section GATE, ``gate_logits`` [1, K_VB, G]: the
+    raw logits; the overlap average and the pull are the caller's)."""
     conf = model.conf
     k_a, left, c = conf.window, conf.left, conf.n_ceps
     h1, h2 = model.hidden1, model.hidden2
@@ -115,10 +117,19 @@ def build_onnx(model: AvmModel) -> onnx.ModelProto:
         helper.make_node(relu_or_id[model.dout.activation == ACT_RELU], ["d2_lin"], ["d2"]),
         helper.make_node("Reshape", ["d2", "out_shape"], ["aam"]),
     ]
+    outputs = [helper.make_tensor_value_info("aam", TensorProto.FLOAT, [1, conf.k_vb, conf.n_aam])]
+    if model.gates is not None:
+        G = model.gates.n_gates
+        inits += _dense_init(model.gates.layer, "g")
+        inits.append(_i64("gate_shape", [1, conf.k_vb, G]))
+        nodes += [helper.make_node("Gemm", ["d1", "g_W", "g_b"], ["g_lin"], transB=1),
+                  helper.make_node("Reshape", ["g_lin", "gate_shape"], ["gate_logits"])]
+        outputs.append(helper.make_tensor_value_info("gate_logits", TensorProto.FLOAT,
+                                                     [1, conf.k_vb, G]))
     graph = helper.make_graph(
         nodes, "avanim_window",
         inputs=[helper.make_tensor_value_info("features", TensorProto.FLOAT, [1, k_a, c])],
-        outputs=[helper.make_tensor_value_info("aam", TensorProto.FLOAT, [1, conf.k_vb, conf.n_aam])],
+        outputs=outputs,
         initializer=inits,
     )
     onnx_model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)],

@@ -163,6 +163,8 @@ def _rest_calibrated(face: FaceModel, k: int) -> Control:
 #: mouth_open below which stage A's own closure is kept, and above which the
 #: prior pulls in full (stage_a.ArticulatoryPrior.gate).
 PRIOR_GATE = (0.05, 0.15)
+# The gate heads' ramp (section GATE): no pull below p = 0.3, the full pose above 0.7.
+GATE_RAMP = (0.3, 0.7)
 
 
 def load_prior(face: FaceModel, gate: tuple[float, float] = PRIOR_GATE) -> ArticulatoryPrior:
@@ -443,15 +445,29 @@ def fit(cfg: PipelineConfig, conf: Conf, train_utts: list[Utt], val_utts: list[U
     coefficient numbers as in the paper) on synthetic or real targets.
     ``+close:W`` after the spec adds W times losses.closure_loss on the
     mouth opening, ``+open:W`` W times losses.opening_loss (they need
-    ``face``)."""
+    ``face``). ``+gate:W`` adds the two gate heads (blstm.NetConfig.n_gates:
+    lips shut on /p b m/, at rest in a pause), trained with W times their
+    binary cross-entropy against stage_c.gate_labels; they pull the output
+    to the prior's closed and rest poses (section GATE, also needs ``face``)."""
+    from dataclasses import replace as _replace
+
+    from .losses import split_gate_spec
+
     tc = tc or cfg.train
+    loss_spec_full = loss_spec
+    loss_spec, lam_gate = split_gate_spec(loss_spec)
+    if lam_gate > 0:
+        if face is None:
+            raise ValueError(f"{loss_spec_full!r}: the gate heads need the face model")
+        tc = _replace(tc, n_gates=2)
     if target == "real":
         train_utts, val_utts = _use_real(train_utts), _use_real(val_utts)
     mean, inv_std = norm_stats(train_utts)
     allt = np.concatenate([u.targets for u in train_utts])
     t_mean, t_std = allt.mean(0), allt.std(0) + 1e-6
-    tr = Windows(train_utts, conf, mean, inv_std, t_mean, t_std)
-    va = Windows(val_utts, conf, mean, inv_std, t_mean, t_std) if val_utts else None
+    G = tc.n_gates
+    tr = Windows(train_utts, conf, mean, inv_std, t_mean, t_std, gates=G > 0)
+    va = Windows(val_utts, conf, mean, inv_std, t_mean, t_std, gates=G > 0) if val_utts else None
     # Targets are z-scored, so the training-set mean mu of eq. 5 is 0. The
     # paper's AAM closes the mouth on +a(1) (its L^C weights the a >= mu side
     # as closures); ours is oriented so that +a opens it (aam_report.json), so
@@ -468,8 +484,15 @@ def fit(cfg: PipelineConfig, conf: Conf, train_utts: list[Utt], val_utts: list[U
         c = face.controls[0]
         mouth = MouthOpening(face.mouth_rows(), c.lo, c.hi, t_mean, t_std)
 
+    D = conf.n_aam
+
     def loss_fn(y: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        if G:
+            yg, pg = y[..., D:], p[..., D:]
+            y, p = y[..., :D], p[..., :D]
         loss = perceptual(-y, -p)
+        if G:
+            loss = loss + lam_gate * torch.nn.functional.binary_cross_entropy_with_logits(pg, yg)
         if mouth is not None:
             my, mp = mouth(y), mouth(p)
             if lam > 0:
@@ -480,7 +503,12 @@ def fit(cfg: PipelineConfig, conf: Conf, train_utts: list[Utt], val_utts: list[U
     log.info("stage C: %s on %d windows (%s targets), val %d", loss_spec, len(tr), target,
              len(va) if va else 0)
     net, hist = train(tc, conf, tr, va, loss_fn, log=log.info, net_factory=net)
-    return Trained(net, conf, mean, inv_std, t_mean, t_std, hist, loss_spec, target)
+    if G:
+        prior = load_prior(face)
+        with torch.no_grad():
+            net.gate_poses.copy_(torch.from_numpy(np.stack([prior.closed, prior.rest]).astype(np.float32)))
+            net.gate_ramp.copy_(torch.tensor([list(GATE_RAMP)] * G))
+    return Trained(net, conf, mean, inv_std, t_mean, t_std, hist, loss_spec_full, target)
 
 
 def load_trained(path: Path) -> Trained:

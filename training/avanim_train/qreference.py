@@ -187,6 +187,7 @@ class QNet:
     d2: QDense
     input_exp: int
     dense_exp: int
+    g: QDense | None = None  # section GATE's layer (reads DOUT's input)
 
     @staticmethod
     def of(model: AvmModel) -> "QNet":
@@ -194,14 +195,20 @@ class QNet:
         return QNet(QLstm.of(model.l1fw, qa.input_exp), QLstm.of(model.l1bw, qa.input_exp),
                     QLstm.of(model.l2fw, Q15_EXP), QLstm.of(model.l2bw, Q15_EXP),
                     QDense.of(model.dns1, Q15_EXP), QDense.of(model.dout, qa.dense_exp),
-                    qa.input_exp, qa.dense_exp)
+                    qa.input_exp, qa.dense_exp,
+                    None if model.gates is None else QDense.of(model.gates.layer, qa.dense_exp))
 
     def head(self, hf2: np.ndarray, hb2: np.ndarray, k_vb: int) -> np.ndarray:
         """DNS1 on the Q15 ``[hf2; hb2]``, its output rounded with
         ``dense_exp``, DOUT: (..., K_VB, D_V) float32."""
         d, _ = dense(self.d1, np.concatenate([hf2, hb2], axis=-1))
-        y, _ = dense(self.d2, q15(d, self.dense_exp))
-        return y.reshape(y.shape[:-1] + (k_vb, -1))
+        dq = q15(d, self.dense_exp)
+        y, _ = dense(self.d2, dq)
+        y = y.reshape(y.shape[:-1] + (k_vb, -1))
+        if self.g is None:
+            return y
+        g, _ = dense(self.g, dq)
+        return np.concatenate([y, g.reshape(g.shape[:-1] + (k_vb, -1))], axis=-1)
 
 
 @dataclass
@@ -325,6 +332,23 @@ def overlap_average(preds: np.ndarray, n_out: int) -> np.ndarray:
     return total * (F32(1.0) / F32(k_vb))
 
 
+def apply_gates(gates, a: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``av_gates_apply`` (libavanim/src/nnet.c) in float32, operation by
+    operation, on the averaged logits z (:func:`overlap_average`'s sum times
+    1 / K_VB, as the core computes it): p = the table sigmoid of z, w = (p -
+    lo) / (hi - lo) clipped to [0, 1], then a + w * (pose - a)."""
+    a = _f32(a).copy()
+    for g in range(gates.n_gates):
+        p = sigmoid(_f32(z[:, g]))
+        lo, hi = F32(gates.lo[g]), F32(gates.hi[g])
+        w = ((p - lo) / (hi - lo)).astype(F32)
+        w = np.where(w > F32(0.0), w, F32(0.0)).astype(F32)
+        w = np.where(w < F32(1.0), w, F32(1.0)).astype(F32)
+        pose = _f32(gates.poses[g])
+        a = (a + w[:, None] * (pose[None, :] - a)).astype(F32)
+    return a
+
+
 def synthesize(aam: Aam, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """libavanim/src/aam.c in float32, operation by operation: each landmark
     coordinate from the mean adding basis[r, j] * a[j] for j in order."""
@@ -382,7 +406,10 @@ def run(model: AvmModel, signal: np.ndarray, rate: int | None = None, schedule: 
         preds = streaming_predictions(net, conf, table, offset, n_windows)
     else:
         raise ValueError(f"unknown schedule {schedule!r}")
-    aam = overlap_average(preds, n_out)
+    avg = overlap_average(preds, n_out)
+    aam = avg[:, :conf.n_aam]
+    if model.gates is not None:
+        aam = apply_gates(model.gates, aam, avg[:, conf.n_aam:])
     landmarks, controls = synthesize(model.aam, aam)
     time_s = np.arange(n_out) * conf.stride * conf.hop / conf.sample_rate
     return R.Frames(time_s, aam, landmarks, controls)

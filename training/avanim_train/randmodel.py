@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .avm import ACT_LINEAR, ACT_RELU, Aam, AvmModel, Conf, Control, DenseLayer, LstmLayer, quantize
+from .avm import ACT_LINEAR, ACT_RELU, Aam, AvmModel, Conf, Control, DenseLayer, Gates, LstmLayer, quantize
 from .reference import mfcc, run
 
 __all__ = ["random_model", "mean_face", "training_like_signal", "FACE_CONTROLS"]
@@ -104,11 +104,14 @@ def _dense(rng: np.random.Generator, n_in: int, n_out: int, activation: int, gai
 
 def random_model(hidden1: int, hidden2: int, dense: int, n_aam: int = 20, n_mels: int = 44,
                  window: int = 33, left: int = 16, right: int = 16, k_vb: int = 3, stride: int = 3,
-                 seed: int = 0, int8: bool = False, conf: Conf | None = None) -> AvmModel:
+                 seed: int = 0, int8: bool = False, conf: Conf | None = None,
+                 gates: int = 0) -> AvmModel:
     """A random model with the given sizes (16 kHz front end of the defaults
     unless ``conf`` is given, whose window fields are then overridden).
 
     ``int8=True`` quantises every weight matrix (:func:`avm.quantize`).
+    ``gates=G`` adds section GATE with G random gates, calibrated so that
+    each one's probability crosses its ramp on speech-like input.
     """
     if window != left + 1 + right:
         raise ValueError(f"window {window} != left {left} + 1 + right {right}")
@@ -141,7 +144,29 @@ def random_model(hidden1: int, hidden2: int, dense: int, n_aam: int = 20, n_mels
               "dense": dense, "int8": int8},
     )
     _calibrate_output(model, seed)
+    if gates:
+        _add_gates(model, rng, gates, seed)
     return quantize(model) if int8 else model
+
+
+def _add_gates(model: AvmModel, rng: np.random.Generator, G: int, seed: int) -> None:
+    """Random gate heads whose averaged logits have mean 0 and std 2 over a
+    speech-like probe (so each gate is off, ramping and full by turns), each
+    pulling to a random pose about one output std from the mean."""
+    k_vb, n_aam, dense = model.conf.k_vb, model.conf.n_aam, model.dense
+    layer = _dense(rng, dense, k_vb * G, ACT_LINEAR, gain=2.0)
+    ramps = [(0.3, 0.7), (0.2, 0.9), (0.0, 1.0), (0.4, 0.8)]
+    model.gates = Gates(layer=layer, poses=rng.normal(0.0, 1.0, (G, n_aam)).astype(np.float32),
+                        lo=np.array([ramps[g % 4][0] for g in range(G)], np.float32),
+                        hi=np.array([ramps[g % 4][1] for g in range(G)], np.float32))
+    probe = training_like_signal(model.conf.sample_rate, seconds=2.0, seed=seed + 2)
+    z = run(model, probe).gate_logits
+    gain = 2.0 / np.maximum(z.std(axis=0), 1e-6)
+    mean = z.mean(axis=0)
+    w = layer.W.astype(np.float64).reshape(k_vb, G, -1)
+    b = layer.bias.astype(np.float64).reshape(k_vb, G)
+    layer.W = (w * gain[None, :, None]).reshape(k_vb * G, -1).astype(np.float32)
+    layer.bias = ((b - mean[None, :]) * gain[None, :]).reshape(-1).astype(np.float32)
 
 
 def _calibrate_output(model: AvmModel, seed: int, target_std: float = 1.0) -> None:

@@ -315,6 +315,8 @@ class Net:
     d2W: np.ndarray
     d2b: np.ndarray
     d2relu: bool
+    gW: np.ndarray | None = None  # section GATE: its linear layer, or None
+    gb: np.ndarray | None = None
 
     @staticmethod
     def of(model: AvmModel, dtype: type = np.float64) -> "Net":
@@ -324,18 +326,24 @@ class Net:
 
         d1 = dense(model.dns1)
         d2 = dense(model.dout)
+        g = dense(model.gates.layer)[:2] if model.gates is not None else (None, None)
         return Net(LstmWeights.of(model.l1fw, dtype), LstmWeights.of(model.l1bw, dtype),
-                    LstmWeights.of(model.l2fw, dtype), LstmWeights.of(model.l2bw, dtype), *d1, *d2)
+                    LstmWeights.of(model.l2fw, dtype), LstmWeights.of(model.l2bw, dtype), *d1, *d2, *g)
 
     def head(self, hf2: np.ndarray, hb2: np.ndarray, k_vb: int) -> np.ndarray:
-        """Dense layers on ``[hf2; hb2]`` (..., 2*H2) -> (..., K_VB, D_V)."""
+        """Dense layers on ``[hf2; hb2]`` (..., 2*H2) -> (..., K_VB, D_V), or
+        (..., K_VB, D_V + G) with the G gate logits after the AAM vector."""
         d = np.concatenate([hf2, hb2], axis=-1) @ self.d1W.T + self.d1b
         if self.d1relu:
             d = np.maximum(d, 0)
         y = d @ self.d2W.T + self.d2b
         if self.d2relu:
             y = np.maximum(y, 0)
-        return y.reshape(y.shape[:-1] + (k_vb, -1))
+        y = y.reshape(y.shape[:-1] + (k_vb, -1))
+        if self.gW is None:
+            return y
+        g = d @ self.gW.T + self.gb
+        return np.concatenate([y, g.reshape(g.shape[:-1] + (k_vb, -1))], axis=-1)
 
 
 def _exact(net: Net, x: np.ndarray, left: int, k_vb: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -466,6 +474,20 @@ def overlap_average(preds: np.ndarray, n_out: int) -> np.ndarray:
     return total / k_vb
 
 
+def apply_gates(gates, a: np.ndarray, logits: np.ndarray) -> np.ndarray:
+    """Section 5's gates (section ``GATE``) on the averaged frames: gate g,
+    in order, pulls ``a`` (n, D_V) to ``poses[g]`` by ``w = clip((sigmoid(z)
+    - lo) / (hi - lo), 0, 1)``, z (n,) its averaged logit."""
+    a = np.array(a)
+    dt = a.dtype
+    p = 1.0 / (1.0 + np.exp(-np.asarray(logits, np.float64)))
+    for g in range(gates.n_gates):
+        lo, hi = float(gates.lo[g]), float(gates.hi[g])
+        w = np.clip((p[:, g] - lo) / (hi - lo), 0.0, 1.0).astype(dt)
+        a = a + w[:, None] * (gates.poses[g].astype(dt)[None, :] - a)
+    return a
+
+
 # ------------------------------------------------------- 6. AAM synthesis
 
 
@@ -496,6 +518,7 @@ class Frames:
     aam: np.ndarray        # (n_out, D_V)
     landmarks: np.ndarray  # (n_out, 2*NL)
     controls: np.ndarray   # (n_out, 3)
+    gate_logits: np.ndarray | None = None  # (n_out, G) averaged logits (section GATE)
 
     def __len__(self) -> int:
         return len(self.time_s)
@@ -540,7 +563,11 @@ def run(model: AvmModel, signal: np.ndarray, rate: int | None = None,
         preds = streaming_predictions(net, conf, table, offset, n_windows)
     else:
         raise ValueError(f"unknown schedule {schedule!r}")
-    aam = overlap_average(preds, n_out)
+    avg = overlap_average(preds, n_out)
+    aam, logits = avg[:, :conf.n_aam], None
+    if model.gates is not None:
+        logits = avg[:, conf.n_aam:]
+        aam = apply_gates(model.gates, aam, logits)
     landmarks, controls = synthesize(model.aam, aam)
     time_s = (np.arange(n_out) * conf.stride * conf.hop / conf.sample_rate).astype(dtype)
-    return Frames(time_s, aam, landmarks, controls)
+    return Frames(time_s, aam, landmarks, controls, logits)

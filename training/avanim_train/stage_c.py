@@ -53,6 +53,7 @@ class TrainConfig:
     windows_per_epoch: int = 80_000
     seed: int = 0
     threads: int = 1
+    n_gates: int = 0              # gate heads (blstm.NetConfig.n_gates)
     extra: dict = field(default_factory=dict)
 
 
@@ -68,6 +69,48 @@ def cepstra_for(conf: Conf, signal: np.ndarray) -> np.ndarray:
     pad = (conf.right + conf.stride * (conf.k_vb // 2 + 1)) * conf.hop + conf.frame_len
     x = np.concatenate([np.asarray(signal, np.float64), np.zeros(pad)])
     return reference.mfcc(x, conf).astype(np.float32)
+
+
+GATE_NAMES = ("closure", "rest")
+
+
+def gate_labels(phones: np.ndarray, frame_s: float, min_pause_s: float = 0.15) -> np.ndarray:
+    """(n_out, 2) targets of the gate heads from the phone at each output
+    frame: 1 where the lips are shut on /p b m/ (gate 0), 1 inside a pause of
+    at least ``min_pause_s`` (gate 1; the prior's own minimum, so the heads
+    learn where stage B pulls the targets to s1's closed and rest poses)."""
+    from .align import PHONE_INDEX, SIL
+
+    ph = np.asarray(phones)
+    out = np.zeros((len(ph), 2), np.float32)
+    out[:, 0] = np.isin(ph, [PHONE_INDEX[p] for p in ("P", "B", "M")])
+    sil = ph == PHONE_INDEX[SIL]
+    need = max(1, int(np.ceil(min_pause_s / frame_s - 1e-9)))
+    i = 0
+    while i < len(ph):
+        if not sil[i]:
+            i += 1
+            continue
+        j = i
+        while j < len(ph) and sil[j]:
+            j += 1
+        if j - i >= need:
+            out[i:j, 1] = 1.0
+        i = j
+    return out
+
+
+def apply_gates(a: np.ndarray, logits: np.ndarray, poses: np.ndarray, ramp: np.ndarray) -> np.ndarray:
+    """The core's gates (docs/inference.md section 5) on AAM frames ``a``
+    ``(n, D)`` with their averaged logits ``(n, G)``: gate g pulls the frame
+    to ``poses[g]`` by ``clip((sigmoid(logit) - lo) / (hi - lo), 0, 1)``."""
+    a = np.asarray(a, np.float64).copy()
+    p = 1.0 / (1.0 + np.exp(-np.asarray(logits, np.float64)))
+    for g in range(poses.shape[0]):
+        lo, hi = float(ramp[g][0]), float(ramp[g][1])
+        w = np.clip((p[:, g] - lo) / (hi - lo), 0.0, 1.0)
+        a += w[:, None] * (np.asarray(poses[g], np.float64)[None, :] - a)
+    return a
 
 
 def norm_stats(utts: list[Utt]) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +130,8 @@ class Windows:
     targets of the extra edge windows are clipped copies (prediction only)."""
 
     def __init__(self, utts: list[Utt], conf: Conf, mean: np.ndarray, inv_std: np.ndarray,
-                 t_mean: np.ndarray, t_std: np.ndarray, extend: bool = False) -> None:
+                 t_mean: np.ndarray, t_std: np.ndarray, extend: bool = False,
+                 gates: bool = False) -> None:
         L, K, s, half = conf.left, conf.window, conf.stride, conf.k_vb // 2
         silence = ((reference.silence_cepstra(conf) - mean) * inv_std).astype(np.float32)
         lead = L + half * s  # silence rows before MFCC frame 0
@@ -102,7 +146,11 @@ class Windows:
             if len(padded) < need:
                 raise ValueError(f"{u.id}: {len(padded)} feature rows, need {need}")
             feats.append(padded)
-            targets.append(((u.targets - t_mean) / t_std).astype(np.float32))
+            z_t = ((u.targets - t_mean) / t_std).astype(np.float32)
+            if gates:  # the gate heads' labels after the D targets
+                frame_s = conf.stride * conf.hop / conf.sample_rate
+                z_t = np.concatenate([z_t, gate_labels(u.phones, frame_s)], axis=1)
+            targets.append(z_t)
             n = np.arange(-ext, n_out + ext)
             starts.append(f_off + (n + half) * s)
             k = np.clip(n[:, None] + np.arange(-half, half + 1)[None, :], 0, n_out - 1)
@@ -142,19 +190,26 @@ def overlap_average(pred: np.ndarray) -> np.ndarray:
 
 @torch.no_grad()
 def predict(net: AudioToAam, data: Windows, t_mean: np.ndarray, t_std: np.ndarray,
-            utt_lengths: list[int], batch: int = 1024) -> list[np.ndarray]:
+            utt_lengths: list[int], batch: int = 1024, gated: bool = True) -> list[np.ndarray]:
     """AAM trajectories of each utterance: the exact schedule with the C
-    core's edge windows and overlap average (``data`` built with extend=True)."""
+    core's edge windows and overlap average (``data`` built with extend=True),
+    the gates applied as the core applies them (``gated=False``: the network's
+    own AAM vectors)."""
     net.eval()
     out = []
     for i in range(0, len(data), batch):
         idx = torch.arange(i, min(i + batch, len(data)))
         out.append(net(data.batch(idx)[0]).numpy())
-    z = np.concatenate(out) if out else np.zeros((0, net.cfg.k_vb, net.cfg.n_aam))
+    D, G = net.cfg.n_aam, getattr(net.cfg, "n_gates", 0)
+    z = np.concatenate(out) if out else np.zeros((0, net.cfg.k_vb, D + G))
     res, at = [], 0
     ext = net.cfg.k_vb - 1
     for n in utt_lengths:
-        res.append(overlap_average(z[at:at + n + ext]) * t_std + t_mean)
+        avg = overlap_average(z[at:at + n + ext])
+        a = avg[:, :D] * t_std + t_mean
+        if G and gated:
+            a = apply_gates(a, avg[:, D:], net.gate_poses.numpy(), net.gate_ramp.numpy())
+        res.append(a)
         at += n + ext
     return res
 
@@ -166,7 +221,7 @@ def train(cfg: TrainConfig, conf: Conf, train_set: Windows, val_set: Windows | N
     torch.set_num_threads(cfg.threads)
     net_cfg = NetConfig(n_in=conf.n_ceps, hidden1=cfg.hidden1, hidden2=cfg.hidden2,
                         dense=cfg.dense, n_aam=conf.n_aam, window=conf.window,
-                        left=conf.left, k_vb=conf.k_vb)
+                        left=conf.left, k_vb=conf.k_vb, n_gates=cfg.n_gates)
     net = (net_factory or AudioToAam)(net_cfg)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)

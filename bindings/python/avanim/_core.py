@@ -71,7 +71,7 @@ FRAME_DTYPE = _frame_dtype()
 _INFO_FIELDS = ("sample_rate", "frame_len", "hop", "n_mels", "n_ceps", "window", "left", "right",
                 "k_vb", "stride", "hidden1", "hidden2", "dense", "n_aam", "n_landmarks", "int8",
                 "frame_rate", "lookahead_ms", "weights_bytes", "macs_per_frame_exact",
-                "macs_per_frame_streaming")
+                "macs_per_frame_streaming", "n_gates")
 
 
 class CModel:

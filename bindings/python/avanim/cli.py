@@ -465,6 +465,8 @@ def _info(args: argparse.Namespace) -> int:
     print(f"network        BLSTM {d['hidden1']}/{d['hidden2']}, dense {d['dense']}, "
           f"{'int8' if d['int8'] else 'float32'} weights")
     print(f"face           {d['n_aam']} AAM parameters, {d['n_landmarks']} landmarks")
+    if d["n_gates"]:
+        print(f"gates          {d['n_gates']} (section GATE: lips shut, at rest)")
     print(f"sizes          file {d['model_bytes']} B, weights {d['weights_bytes']} B, "
           f"animator state {d['state_bytes']} B")
     print(f"cost           {d['macs_per_frame_streaming']} MACs/frame streaming, "

@@ -123,6 +123,8 @@ class ModelSections:
     shape_basis: np.ndarray   # (2*NL, D_V) float32
     controls: tuple[Control, ...]
     meta_text: str | None
+    #: section GATE: (poses (G, D_V), lo (G,), hi (G,)) float32, or None
+    gates: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
 def _table(blob: bytes) -> dict[str, tuple[int, int]]:
@@ -154,7 +156,24 @@ def read_sections(blob: bytes) -> ModelSections:
     if "META" in table:
         moff, msize = table["META"]
         meta = blob[moff:moff + msize].decode("utf-8", "replace")
-    return ModelSections(conf, mean, inv_std, shape_mean, basis, controls, meta)
+    gates = None
+    if "GATE" in table:
+        goff, _ = table["GATE"]
+        n_in, G, k_vb, dtype = struct.unpack_from("<4I", blob, goff)
+        rows = k_vb * G
+        at = goff + 16
+        if dtype == 0:
+            at += _align16(4 * rows * n_in)
+        else:  # int8 values (1 byte, or 2 when stored as int16), then the row scales
+            at += _align16((1 if dtype == 1 else 2) * rows * n_in)
+            at += _align16(4 * rows)
+        at += _align16(4 * rows)  # bias
+        poses = np.frombuffer(blob, "<f4", G * n_aam, at).reshape(G, n_aam).copy()
+        at += _align16(4 * G * n_aam)
+        lo = np.frombuffer(blob, "<f4", G, at).copy()
+        hi = np.frombuffer(blob, "<f4", G, at + _align16(4 * G)).copy()
+        gates = (poses, lo, hi)
+    return ModelSections(conf, mean, inv_std, shape_mean, basis, controls, meta, gates)
 
 
 def default_model_path() -> Path:
@@ -240,6 +259,7 @@ def _info_dict(m: Model) -> dict[str, Any]:
         "state_bytes": m.c.state_bytes,
         "macs_per_frame_exact": ci["macs_per_frame_exact"],
         "macs_per_frame_streaming": ci["macs_per_frame_streaming"],
+        "n_gates": ci["n_gates"],
         "controls": [{"p": c.p, "q": c.q, "lo": c.lo, "hi": c.hi} for c in m.sections.controls],
         "onnx": str(m.companion("onnx")) if m.companion("onnx") else None,
         "face": str(m.companion("face.npz")) if m.companion("face.npz") else None,

@@ -211,9 +211,13 @@ def check_export(model: Model, onnx_path: str | os.PathLike) -> None:
     have_lstm = g["lstm"]
     dense_have = g["gemm"][0] if g["gemm"] else None
     out_have = g["gemm"][-1] if g["gemm"] else None
+    n_gates = int(ci.get("n_gates", 0))
+    if len(g["gemm"]) >= 2:
+        out_have = g["gemm"][1]  # DOUT (a GATE layer's Gemm follows it)
     ok = (g["input"] == want_in and g["output"] == want_out and len(have_lstm) >= 2
           and have_lstm[0] == h1 and all(h == h2 for h in have_lstm[1:])
-          and len(g["gemm"]) == 2 and dense_have == dense and out_have == k_vb * n_aam)
+          and len(g["gemm"]) == 2 + (n_gates > 0) and dense_have == dense and out_have == k_vb * n_aam
+          and (not n_gates or g["gemm"][2] == k_vb * n_gates))
     if ok:
         return
 
@@ -245,6 +249,20 @@ def synthesize(model: Model, aam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return pts.astype(np.float32), ctl.astype(np.float32)
 
 
+def apply_gates(gates: tuple[np.ndarray, np.ndarray, np.ndarray], aam: np.ndarray,
+                z: np.ndarray) -> np.ndarray:
+    """Section GATE's pull (docs/inference.md section 5) on averaged AAM
+    vectors (n, D_V) with their averaged logits z (n, G): gate g in order,
+    ``a + clip((sigmoid(z) - lo) / (hi - lo), 0, 1) * (pose - a)``."""
+    poses, lo, hi = gates
+    a = np.array(aam, dtype=np.float64)
+    p = 1.0 / (1.0 + np.exp(-np.asarray(z, dtype=np.float64)))
+    for g in range(len(lo)):
+        w = np.clip((p[:, g] - float(lo[g])) / (float(hi[g]) - float(lo[g])), 0.0, 1.0)
+        a += w[:, None] * (poses[g].astype(np.float64)[None, :] - a)
+    return a
+
+
 class OnnxEngine:
     """Model-rate float samples in, :class:`Frames` out (exact schedule)."""
 
@@ -255,6 +273,7 @@ class OnnxEngine:
         self.k_a, self.left, self.right = int(conf["window"]), int(conf["left"]), int(conf["right"])
         self.k_vb, self.stride = int(conf["k_vb"]), int(conf["stride"])
         self.n_aam, self.hop = int(conf["n_aam"]), int(conf["hop"])
+        self.gates = model.sections.gates
         self.sr = int(conf["sample_rate"])
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = 1
@@ -300,7 +319,10 @@ class OnnxEngine:
             w = self._next_window
             c = w * self.stride
             x = self._frame_rows(c - self.left, c + self.right)[None]
-            y = self.session.run(None, {self._in_name: x})[0][0].astype(np.float64)  # (K_VB, D_V)
+            outs = self.session.run(None, {self._in_name: x})
+            y = outs[0][0].astype(np.float64)  # (K_VB, D_V)
+            if self.gates is not None:  # gate logits (K_VB, G) after the AAM vector
+                y = np.concatenate([y, outs[1][0].astype(np.float64)], axis=1)
             for k in range(self.k_vb):
                 n = w + k - half
                 if n >= 0:
@@ -328,6 +350,8 @@ class OnnxEngine:
         if not idx:
             return Frames.empty(self.n_aam, self.model.n_landmarks)
         aam = np.stack(vecs)
+        if self.gates is not None:
+            aam = apply_gates(self.gates, aam[:, :self.n_aam], aam[:, self.n_aam:])
         lm, ctl = synthesize(self.model, aam)
         index = np.asarray(idx, dtype=np.int64)
         time_s = index * (self.stride * self.hop) / self.sr

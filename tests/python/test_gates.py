@@ -1,0 +1,194 @@
+"""Section GATE (format 1.3): the gate heads that pull the face to the closed
+and rest poses. The file layout read back with struct, the reader's refusals,
+the float reference's gate equation against one written here from
+docs/inference.md section 5, the PyTorch network against the exported file,
+the training labels and the loss spec.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import struct
+
+import numpy as np
+import pytest
+import torch
+
+from avanim_train import reference as R
+from avanim_train.align import PHONE_INDEX
+from avanim_train.avm import DTYPE_F32, DTYPE_INT8, Conf, quantize, read_avm, widen, write_avm
+from avanim_train.blstm import AudioToAam, NetConfig, to_avm
+from avanim_train.losses import split_gate_spec
+from avanim_train.randmodel import random_model, training_like_signal
+from avanim_train.stage_c import apply_gates, gate_labels
+
+
+def _table(blob: bytes) -> dict[str, tuple[int, int]]:
+    n = struct.unpack_from("<I", blob, 20)[0]
+    out = {}
+    for i in range(n):
+        tag, off, size, _ = struct.unpack_from("<4s3I", blob, 64 + 16 * i)
+        out[tag.decode()] = (off, size)
+    return out
+
+
+@pytest.fixture(scope="module")
+def gated() -> "object":
+    return random_model(12, 12, 20, n_aam=6, gates=2, seed=8)
+
+
+def test_layout_and_round_trip(gated) -> None:
+    blob = write_avm(gated)
+    assert struct.unpack_from("<2H", blob, 4) == (1, 3)  # minor 3 only where GATE is used
+    off, size = _table(blob)["GATE"]
+    n_in, G, k_vb, dtype = struct.unpack_from("<4I", blob, off)
+    assert (n_in, G, k_vb, dtype) == (20, 2, 3, DTYPE_F32)
+    # W (6 x 20 f32), bias (6), poses (2 x 6), lo (2), hi (2), each 16-aligned
+    at = 16
+    W = np.frombuffer(blob, "<f4", 6 * 20, off + at).reshape(6, 20)
+    at += 6 * 20 * 4
+    bias = np.frombuffer(blob, "<f4", 6, off + at)
+    at = (at + 24 + 15) // 16 * 16
+    poses = np.frombuffer(blob, "<f4", 12, off + at).reshape(2, 6)
+    at = (at + 48 + 15) // 16 * 16
+    lo = np.frombuffer(blob, "<f4", 2, off + at)
+    at = (at + 8 + 15) // 16 * 16
+    hi = np.frombuffer(blob, "<f4", 2, off + at)
+    assert size == at + 8
+    g = gated.gates
+    np.testing.assert_array_equal(W, g.layer.W)
+    np.testing.assert_array_equal(bias, g.layer.bias)
+    np.testing.assert_array_equal(poses, g.poses)
+    np.testing.assert_array_equal(lo, np.float32([0.3, 0.2]))
+    np.testing.assert_array_equal(hi, np.float32([0.7, 0.9]))
+    back = read_avm(blob)
+    np.testing.assert_array_equal(back.gates.layer.W, g.layer.W)
+    assert write_avm(back) == blob
+    # without gates the file stays 1.1
+    plain = write_avm(dataclasses.replace(gated, gates=None))
+    assert struct.unpack_from("<H", plain, 6)[0] == 1 and "GATE" not in _table(plain)
+
+
+def test_int8_gate_follows_dout(gated) -> None:
+    q = read_avm(write_avm(quantize(gated)))
+    assert q.gates.layer.dtype == DTYPE_INT8 and q.gates.layer.W_scale is not None
+    w = read_avm(write_avm(widen(q)))  # the LSTM layers widened; the gate keeps DOUT's int8
+    assert w.gates.layer.dtype == DTYPE_INT8
+    # an f32 gate beside an int8 DOUT is refused by the writer's own read-back
+    mixed = dataclasses.replace(q, gates=gated.gates)
+    with pytest.raises(ValueError, match="mixed weight types"):
+        write_avm(mixed)
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(lo=np.array([0.7, 0.2], np.float32)), "0 <= lo < hi <= 1"),
+    (dict(hi=np.array([0.7, 1.5], np.float32)), "0 <= lo < hi <= 1"),
+    (dict(lo=np.array([-0.1, 0.2], np.float32)), "0 <= lo < hi <= 1"),
+])
+def test_bad_ramps_refused(gated, change, message) -> None:
+    bad = dataclasses.replace(gated, gates=dataclasses.replace(gated.gates, **change))
+    with pytest.raises(ValueError, match=message):
+        write_avm(bad)
+
+
+def test_bad_gate_count_and_dims_refused(gated) -> None:
+    blob = bytearray(write_avm(gated))
+    off, _ = _table(bytes(blob))["GATE"]
+    for field, value, message in ((1, 5, "gates outside"), (1, 0, "gates outside"),
+                                  (0, 21, "dimensions disagree"), (2, 5, "dimensions disagree"),
+                                  (3, 7, "unknown weight dtype")):
+        b = bytearray(blob)
+        struct.pack_into("<I", b, off + 4 * field, value)
+        struct.pack_into("<I", b, 12, 0)
+        import zlib
+        struct.pack_into("<I", b, 12, zlib.crc32(bytes(b)) & 0xFFFFFFFF)
+        with pytest.raises(ValueError, match=message):
+            read_avm(bytes(b))
+
+
+def _gates_by_hand(gates, a: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """docs/inference.md section 5, one frame and one coefficient at a time."""
+    out = np.array(a, np.float64)
+    for n in range(len(out)):
+        for g in range(gates.n_gates):
+            p = 1.0 / (1.0 + np.exp(-z[n, g]))
+            lo, hi = float(gates.lo[g]), float(gates.hi[g])
+            w = min(max((p - lo) / (hi - lo), 0.0), 1.0)
+            for j in range(out.shape[1]):
+                out[n, j] = out[n, j] + w * (gates.poses[g, j] - out[n, j])
+    return out
+
+
+def test_reference_applies_the_documented_pull(gated) -> None:
+    x = training_like_signal(16000, seconds=1.5, seed=11)
+    f = R.run(gated, x)
+    bare = R.run(dataclasses.replace(gated, gates=None), x)
+    z = f.gate_logits
+    np.testing.assert_allclose(f.aam, _gates_by_hand(gated.gates, bare.aam, z), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(apply_gates(bare.aam, z, gated.gates.poses,
+                                           np.stack([gated.gates.lo, gated.gates.hi], 1)),
+                               f.aam, rtol=1e-6, atol=1e-6)
+    p = 1.0 / (1.0 + np.exp(-z))
+    off = (p[:, 0] <= 0.3) & (p[:, 1] <= 0.2)
+    full = p[:, 1] >= 0.9                      # gate 1 (the last) fully on
+    assert off.any() and full.any() and (~off & ~full).any()
+    np.testing.assert_array_equal(f.aam[off], bare.aam[off])
+    np.testing.assert_allclose(f.aam[full], np.broadcast_to(gated.gates.poses[1], f.aam[full].shape),
+                               atol=1e-9)
+    assert np.abs(f.aam[~off] - bare.aam[~off]).max() > 0.1
+
+
+def test_torch_network_matches_the_exported_window() -> None:
+    """AudioToAam with gate heads, exported: the reference's window output
+    is the network's AAM vectors (de-normalised) followed by its logits."""
+    torch.manual_seed(4)
+    cfg = NetConfig(n_in=12, hidden1=6, hidden2=5, dense=7, n_aam=4, window=9, left=5, k_vb=3, n_gates=2)
+    net = AudioToAam(cfg)
+    with torch.no_grad():
+        net.gate_poses.copy_(torch.randn(2, 4))
+        net.gate_ramp.copy_(torch.tensor([[0.3, 0.7], [0.1, 0.8]]))
+    conf = Conf(n_mels=12, n_ceps=12, window=9, left=5, right=3, k_vb=3, stride=2, n_aam=4)
+    aam = random_model(4, 4, 4, n_aam=4, n_mels=12, window=9, left=5, right=3).aam
+    rng = np.random.default_rng(2)
+    t_mean, t_std = rng.normal(size=4), rng.uniform(0.5, 2.0, size=4)
+    model = read_avm(write_avm(to_avm(net, conf, np.zeros(12), np.ones(12), aam, t_mean, t_std)))
+    np.testing.assert_array_equal(model.gates.lo, np.float32([0.3, 0.1]))
+    np.testing.assert_array_equal(model.gates.poses, net.gate_poses.numpy())
+    x = rng.normal(size=(2, 9, 12)).astype(np.float32)
+    with torch.no_grad():
+        y = net(torch.from_numpy(x)).numpy()
+    assert y.shape == (2, 3, 6)
+    for b in range(2):
+        got = R.window_forward(model, x[b])
+        np.testing.assert_allclose(got[:, :4], y[b, :, :4] * t_std + t_mean, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(got[:, 4:], y[b, :, 4:], rtol=1e-4, atol=1e-5)
+
+
+def test_gate_labels() -> None:
+    sil, p, m, aa = (PHONE_INDEX[k] for k in ("SIL", "P", "M", "AA"))
+    # 30 ms frames: a pause needs ceil(0.15 / 0.03) = 5 frames
+    phones = np.array([sil] * 5 + [aa, p, aa, m, m] + [sil] * 4 + [aa] + [sil] * 6, np.int16)
+    lab = gate_labels(phones, 0.03)
+    want_c = np.zeros(len(phones))
+    want_c[[6, 8, 9]] = 1
+    want_r = np.zeros(len(phones))
+    want_r[:5] = 1
+    want_r[15:] = 1
+    np.testing.assert_array_equal(lab[:, 0], want_c)
+    np.testing.assert_array_equal(lab[:, 1], want_r)
+    assert gate_labels(np.array([sil] * 4, np.int16), 0.03)[:, 1].sum() == 0
+
+
+@pytest.mark.parametrize("spec, base, w", [
+    ("co:2,5,9@0.1+close:8+gate:1", "co:2,5,9@0.1+close:8", 1.0),
+    ("mse+gate:0.5+close:2", "mse+close:2", 0.5),
+    ("co:2,5,9@0.1+close:8", "co:2,5,9@0.1+close:8", 0.0),
+])
+def test_split_gate_spec(spec, base, w) -> None:
+    assert split_gate_spec(spec) == (base, w)
+
+
+@pytest.mark.parametrize("spec", ["mse+gate:x", "mse+gate:-1"])
+def test_split_gate_spec_refuses(spec) -> None:
+    with pytest.raises(ValueError, match="gate weight"):
+        split_gate_spec(spec)
