@@ -62,10 +62,10 @@ struct avanim_model {
     uint32_t quant;            /* 1: int8 weights (I8 or I16), int16 activations (all layers) */
     int32_t input_exp, dense_exp; /* section QACT (quant only) */
     float input_up, dense_up;  /* 2^input_exp, 2^dense_exp */
-    /* Section GATE (optional, format 1.3): n_gates logistic heads on DNS1's
-     * float output (gate: f32, k_vb * n_gates rows, row k*n_gates + g), each
-     * pulling the frame to its pose (n_gates x n_aam) by its ramp
-     * (docs/inference.md section 5). */
+    /* Section GATE (optional, format 1.3): n_gates logistic heads that read
+     * what DOUT reads, with its weight type (gate: k_vb * n_gates rows, row
+     * k*n_gates + g), each pulling the frame to its pose (n_gates x n_aam)
+     * by its ramp (docs/inference.md section 5). */
     uint32_t n_gates;
     av_dense gate;
     const float *gate_poses, *gate_lo, *gate_hi;

@@ -40,6 +40,19 @@ typedef struct {
     int32_t input_exp, dense_exp;
     int qact_extra_bytes;   /* its size too big by this much */
     uint32_t qact_reserved; /* written into its first reserved field */
+    /* section GATE (format 1.3): written when gates > 0, and then the file's
+     * minor version is 3 */
+    uint32_t gates;          /* n_gates; 0 = no section */
+    uint32_t gate_dtype;     /* its weight type (default: dtype) */
+    uint32_t gate_in_delta;  /* header `in` off by this (the arrays follow the header) */
+    uint32_t gate_kvb_delta; /* header `k_vb` off by this (the arrays follow the header) */
+    float gate_lo, gate_hi;  /* the ramp of every gate (both 0: 0.3 and 0.7) */
+    int gate_nan_pose;       /* put a NaN into the last pose */
+    int gate_extra_bytes;    /* its size too big (negative: too small) by this much */
+    int gate_bias_mode;      /* 0: random; +1: +50 (always on); -1: -50 (always off);
+                              * 2: every bias gate_bias */
+    float gate_bias;
+    int gate_zero_weights;   /* W all zero (int8: q = 0, scales valid): logit = bias */
 } tb_spec;
 
 typedef struct {
@@ -56,6 +69,8 @@ typedef struct {
     uint32_t n_sec;
     uint32_t sec_off[16], sec_end[16];
     char sec_tag[16][4];
+    /* where section GATE's arrays went (file offsets; 0 without GATE) */
+    uint32_t gate_w_at, gate_scale_at, gate_bias_at, gate_pose_at, gate_lo_at, gate_hi_at;
 } tb_blob;
 
 static tb_spec tb_default(void)
@@ -85,6 +100,7 @@ static tb_spec tb_default(void)
     s.dtype = 0;
     s.l1_dtype = 0xffffffffu;
     s.dns1_dtype = 0xffffffffu;
+    s.gate_dtype = 0xffffffffu;
     s.input_exp = 12;
     s.dense_exp = 10;
     s.seed = 1;
@@ -215,11 +231,63 @@ static inline void tb_patch_f32(tb_blob *b, uint32_t at, float v)
     tb_fix_crc(b);
 }
 
+/* Section GATE: header (in, n_gates, k_vb, dtype), then W (k_vb*n_gates x
+ * in, DOUT's matrix layout), bias (k_vb*n_gates), poses (n_gates x n_aam),
+ * lo (n_gates), hi (n_gates), each 16-aligned. The arrays are sized by the
+ * header as written, so a wrong `in` or `k_vb` breaks that one rule only. */
+static void tb_gate(tb_blob *b, const tb_spec *s)
+{
+    const uint32_t G = s->gates, in = s->dense + s->gate_in_delta;
+    const uint32_t kvb = s->k_vb + s->gate_kvb_delta, rows = kvb * G;
+    const uint32_t dtype = s->gate_dtype == 0xffffffffu ? s->dtype : s->gate_dtype;
+    float lo = s->gate_lo, hi = s->gate_hi;
+    if (lo == 0.0f && hi == 0.0f) {
+        lo = 0.3f;
+        hi = 0.7f;
+    }
+    tb_begin(b, "GATE");
+    tb_u32(b, b->size, in);
+    tb_u32(b, b->size + 4, G);
+    tb_u32(b, b->size + 8, kvb);
+    tb_u32(b, b->size + 12, dtype);
+    b->size += 16;
+    b->gate_w_at = tb_align(b);
+    tb_put_matrix(b, rows, in, dtype, 1.0f / sqrtf((float)in), 0);
+    if (dtype != 0) /* the row scales follow the (16-aligned) int8 values */
+        b->gate_scale_at = b->gate_w_at + ((rows * in * (dtype == 2 ? 2u : 1u) + 15u) & ~15u);
+    if (s->gate_zero_weights) {
+        const uint32_t end = dtype == 0 ? b->gate_w_at + 4u * rows * in : b->gate_scale_at;
+        memset(b->buf + b->gate_w_at, 0, end - b->gate_w_at);
+    }
+    tb_put_f32s(b, rows, 1.0f, 0.0f); /* random biases in [-1, 1]: partial pulls */
+    b->gate_bias_at = b->size - 4u * rows;
+    if (s->gate_bias_mode) {
+        const float v = s->gate_bias_mode == 1    ? 50.0f
+                        : s->gate_bias_mode == -1 ? -50.0f
+                                                  : s->gate_bias;
+        for (uint32_t r = 0; r < rows; r++)
+            tb_f32(b, b->gate_bias_at + 4u * r, v);
+    }
+    /* poses: well away from what the network predicts (|aam| < ~1) */
+    tb_put_f32s(b, G * s->n_aam, 3.0f, 0.0f);
+    b->gate_pose_at = b->size - 4u * G * s->n_aam;
+    if (s->gate_nan_pose)
+        tb_f32(b, b->size - 4, NAN);
+    b->gate_lo_at = tb_align(b);
+    for (uint32_t g = 0; g < G; g++, b->size += 4)
+        tb_f32(b, b->size, lo);
+    b->gate_hi_at = tb_align(b);
+    for (uint32_t g = 0; g < G; g++, b->size += 4)
+        tb_f32(b, b->size, hi);
+    b->size = (uint32_t)((int32_t)b->size + s->gate_extra_bytes);
+}
+
 static void tb_build(tb_blob *b, const tb_spec *s)
 {
     memset(b, 0, sizeof *b);
     b->rng = s->seed;
-    const uint32_t n_tab = 10 + (s->duplicate_conf ? 1 : 0) + (s->qact ? 1 : 0);
+    const uint32_t n_tab =
+        10 + (s->duplicate_conf ? 1 : 0) + (s->qact ? 1 : 0) + (s->gates ? 1 : 0);
     b->size = 64 + 16 * n_tab;
 
     for (int rep = 0; rep < (s->duplicate_conf ? 2 : 1); rep++) {
@@ -276,6 +344,9 @@ static void tb_build(tb_blob *b, const tb_spec *s)
         b->size += 16 + (uint32_t)s->qact_extra_bytes;
     }
 
+    if (s->gates)
+        tb_gate(b, s);
+
     tb_begin(b, "META");
     const char meta[] = "{\"kind\": \"c-test\"}";
     memcpy(b->buf + b->size, meta, sizeof meta - 1);
@@ -303,6 +374,8 @@ static void tb_build(tb_blob *b, const tb_spec *s)
     memcpy(b->buf, "AVMF", 4);
     b->buf[4] = (uint8_t)s->version;
     b->buf[5] = 0;
+    b->buf[6] = s->gates ? 3 : 0; /* version_minor: 1.3 added GATE */
+    b->buf[7] = 0;
     tb_u32(b, 8, total);
     tb_u32(b, 16, 64);
     tb_u32(b, 20, row);

@@ -1,5 +1,6 @@
-/* Writes small valid .avm files (f32, int8, int8 stored as int16) into a folder: the seeds of
- * the parser fuzzer.   make_seed DIR */
+/* Writes small valid .avm files (f32, int8, int8 stored as int16; f32 and
+ * int8 with two gate heads, section GATE of format 1.3) into a folder: the
+ * seeds of the parser fuzzer.   make_seed DIR */
 #include <stdio.h>
 
 #include "avm_build.h"
@@ -36,5 +37,10 @@ int main(int argc, char **argv)
     err |= write_one(argv[1], "tiny_i8.avm", &s);
     s.dtype = s.l1_dtype = 2; /* weight type 2: int8 stored as int16 */
     err |= write_one(argv[1], "tiny_i16.avm", &s);
+    s.gates = 2; /* random gate heads: partial pulls, so the animator runs them */
+    s.dtype = s.l1_dtype = 0;
+    err |= write_one(argv[1], "tiny_f32_gate.avm", &s);
+    s.dtype = s.l1_dtype = 1;
+    err |= write_one(argv[1], "tiny_i8_gate.avm", &s);
     return err;
 }

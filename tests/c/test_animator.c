@@ -440,6 +440,305 @@ static void test_ring(void)
     }
 }
 
+/* ------------------------------------------------------- section GATE */
+
+/* Load s and run the test signal through it with `schedule` (in chunks of
+ * 1000 samples, then flush): the frames, into out. */
+static size_t run_spec(const tb_spec *s, int schedule, avanim_frame *out)
+{
+    CHECK_EQ_INT(load(s), AVANIM_OK);
+    avanim_config c = avanim_config_default();
+    c.schedule = schedule;
+    const size_t need = avanim_animator_get_size_config(model(), &c);
+    CHECK(need > 0 && need <= sizeof anim_mem.b);
+    CHECK_EQ_INT(avanim_animator_init(anim_mem.b, need, model(), &c), AVANIM_OK);
+    return run(anim(), sig, NSIG, 1000, MAXF, out);
+}
+
+/* f32 number i of the built blob at byte offset `at` */
+static float blob_f32(uint32_t at, uint32_t i)
+{
+    float v;
+    memcpy(&v, blob.buf + at + 4u * i, sizeof v);
+    return v;
+}
+
+static tb_spec gate_spec(uint32_t dtype, uint32_t gates)
+{
+    tb_spec s = tb_default();
+    s.dtype = s.l1_dtype = dtype;
+    s.qact = dtype != 0;
+    s.gates = gates;
+    return s;
+}
+
+/* The largest |a - b| over n frames' AAM vectors. */
+static double aam_diff(const avanim_frame *a, const avanim_frame *b, size_t n, uint32_t D)
+{
+    double d = 0.0;
+    for (size_t i = 0; i < n; i++)
+        for (uint32_t j = 0; j < D; j++)
+            d = fmax(d, fabs((double)a[i].aam[j] - b[i].aam[j]));
+    return d;
+}
+
+/* Every frame's AAM vector is pose (within 1e-5, relative to the pose's
+ * size or 1), and its landmarks are the pose's: mean + basis @ pose from
+ * section AAMS (so the gates act before the synthesis). */
+static void check_all_pose(const tb_spec *s, const avanim_frame *f, size_t n, const float *pose)
+{
+    const uint32_t D = s->n_aam, L2 = 2u * s->n_landmarks;
+    const uint32_t aams = tb_section(&blob, "AAMS");
+    const uint32_t mean_at = aams + 16u + 48u, basis_at = mean_at + ((4u * L2 + 15u) & ~15u);
+    double r[2 * 48];
+    for (uint32_t i = 0; i < L2; i++) {
+        r[i] = blob_f32(mean_at, i);
+        for (uint32_t j = 0; j < D; j++)
+            r[i] += (double)blob_f32(basis_at, i * D + j) * pose[j];
+    }
+    int aam_ok = 1, lm_ok = 1;
+    for (size_t k = 0; k < n; k++) {
+        for (uint32_t j = 0; j < D; j++)
+            aam_ok &= fabs((double)f[k].aam[j] - pose[j]) <= 1e-5 * fmax(1.0, fabs(pose[j]));
+        for (uint32_t i = 0; i < L2; i++)
+            lm_ok &= fabs(f[k].landmarks[i] - r[i]) <= 1e-3 * fmax(1.0, fabs(r[i]));
+    }
+    CHECK(aam_ok);
+    CHECK(lm_ok);
+}
+
+/* Format 1.3, section GATE (docs/inference.md section 5), by what the
+ * gates must do whatever the network says: (a) one gate always fully on
+ * (bias +50, ramp 0 .. 0.5) makes every frame its pose; (b) one gate always
+ * off (bias -50, ramp 0.3 .. 0.7) leaves the frames the bits of the same
+ * model without GATE; (c) two gates both fully on give the later gate's
+ * pose: they apply in order. For f32, int8 and int8 stored as int16, both
+ * schedules. */
+static void test_gates(void)
+{
+    static avanim_frame plain[MAXF];
+    make_signal(sig, NSIG, SR);
+    const int schedules[2] = {AVANIM_SCHEDULE_EXACT, AVANIM_SCHEDULE_STREAMING};
+    for (uint32_t dtype = 0; dtype < 3; dtype++) {
+        for (int si = 0; si < 2; si++) {
+            const int sched = schedules[si];
+            tb_spec s = gate_spec(dtype, 0);
+            const uint32_t D = s.n_aam;
+            const size_t n = run_spec(&s, sched, plain);
+            CHECK(n > 50);
+
+            /* (a) */
+            s.gates = 1;
+            s.gate_bias_mode = 1;
+            s.gate_lo = 0.0f;
+            s.gate_hi = 0.5f;
+            CHECK_EQ_INT(run_spec(&s, sched, fa), n);
+            float pose[2][64];
+            for (uint32_t j = 0; j < D; j++)
+                pose[0][j] = blob_f32(blob.gate_pose_at, j);
+            check_all_pose(&s, fa, n, pose[0]);
+            /* and the network alone is nowhere near that pose */
+            double away = 0.0;
+            for (size_t k = 0; k < n; k++)
+                for (uint32_t j = 0; j < D; j++)
+                    away = fmax(away, fabs((double)plain[k].aam[j] - pose[0][j]));
+            CHECK(away > 0.1);
+
+            /* (b) */
+            s.gate_bias_mode = -1;
+            s.gate_lo = s.gate_hi = 0.0f; /* 0.3 .. 0.7 */
+            CHECK_EQ_INT(run_spec(&s, sched, fa), n);
+            CHECK(frames_equal(fa, plain, n));
+            s.gate_lo = 1e-4f; /* int8's least sigmoid is 2^-17 */
+            s.gate_hi = 0.5f;
+            CHECK_EQ_INT(run_spec(&s, sched, fa), n);
+            CHECK(frames_equal(fa, plain, n));
+
+            /* (c) */
+            s.gates = 2;
+            s.gate_bias_mode = 1;
+            s.gate_lo = 0.0f;
+            s.gate_hi = 0.5f;
+            CHECK_EQ_INT(run_spec(&s, sched, fa), n);
+            double apart = 0.0;
+            for (uint32_t j = 0; j < D; j++) {
+                pose[0][j] = blob_f32(blob.gate_pose_at, j);
+                pose[1][j] = blob_f32(blob.gate_pose_at, D + j);
+                apart = fmax(apart, fabs((double)pose[0][j] - pose[1][j]));
+            }
+            CHECK(apart > 0.1);
+            check_all_pose(&s, fa, n, pose[1]);
+        }
+    }
+}
+
+/* The layout of the gate rows (row k*G + g: gate g for frame w + k - K_VB/2)
+ * and the ramp, with W = 0 so that each logit is its bias exactly: (1) gate
+ * 0's rows at +20, gate 1's at -40, ramp 0.6 .. 0.9: gate 0 on, gate 1 off,
+ * every frame pose 0 (read as g*K_VB + k, both gates would be off: mean
+ * logits 0 and -20); (2) a partial pull: every bias 0.5, ramp 0.3 .. 0.7,
+ * so w = (sigmoid(0.5) - 0.3) / 0.4 = 0.806 and gate 0 then gate 1 pull the
+ * network's frame by that much: a' = a + w (p0 - a), a'' = a' + w (p1 - a'). */
+static void test_gate_rows(void)
+{
+    static avanim_frame plain[MAXF];
+    make_signal(sig, NSIG, SR);
+    for (uint32_t dtype = 0; dtype < 3; dtype++) {
+        tb_spec s = gate_spec(dtype, 0);
+        const uint32_t D = s.n_aam, kvb = s.k_vb;
+        const size_t n = run_spec(&s, AVANIM_SCHEDULE_STREAMING, plain);
+
+        /* (1) */
+        s.gates = 2;
+        s.gate_zero_weights = 1;
+        s.gate_lo = 0.6f;
+        s.gate_hi = 0.9f;
+        tb_build(&blob, &s);
+        for (uint32_t k = 0; k < kvb; k++) {
+            tb_f32(&blob, blob.gate_bias_at + 4u * (2u * k), 20.0f);
+            tb_f32(&blob, blob.gate_bias_at + 4u * (2u * k + 1u), -40.0f);
+        }
+        tb_fix_crc(&blob);
+        CHECK_EQ_INT(avanim_model_init(model(), sizeof model_mem.b, blob.buf, blob.size),
+                     AVANIM_OK);
+        CHECK_EQ_INT(avanim_animator_init(anim_mem.b, avanim_animator_get_size(model()), model(),
+                                          NULL),
+                     AVANIM_OK);
+        CHECK_EQ_INT(run(anim(), sig, NSIG, 1000, MAXF, fa), n);
+        float pose[2][64];
+        for (uint32_t j = 0; j < D; j++) {
+            pose[0][j] = blob_f32(blob.gate_pose_at, j);
+            pose[1][j] = blob_f32(blob.gate_pose_at, D + j);
+        }
+        check_all_pose(&s, fa, n, pose[0]);
+
+        /* (2) */
+        s.gate_bias_mode = 2;
+        s.gate_bias = 0.5f;
+        s.gate_lo = 0.3f;
+        s.gate_hi = 0.7f;
+        CHECK_EQ_INT(run_spec(&s, AVANIM_SCHEDULE_STREAMING, fa), n);
+        const double w = (1.0 / (1.0 + exp(-0.5)) - 0.3) / 0.4;
+        /* the int8 sigmoid table is within 2^-17 of the sigmoid */
+        const double tol = dtype ? 3e-4 : 1e-5;
+        int ok = 1;
+        for (size_t k = 0; k < n; k++)
+            for (uint32_t j = 0; j < D; j++) {
+                double a = plain[k].aam[j];
+                a += w * (pose[0][j] - a);
+                a += w * (pose[1][j] - a);
+                ok &= fabs(fa[k].aam[j] - a) <= tol * (1.0 + fabs(a));
+            }
+        CHECK(ok);
+        CHECK(aam_diff(fa, plain, n, D) > 0.1);
+    }
+}
+
+/* Which sigmoid: an int8 model's gates use the network's table sigmoid,
+ * whose values stop at 2^-17 and 1 - 2^-17 (gates.h); an f32 model's the
+ * exp-based one, which reaches 0 and 1 in float at logits -+50. A ramp two
+ * table ends wide pins which: bias -50, ramp 0 .. 2^-16: int8 w = 0.5
+ * exactly, f32 w < 1e-16; bias +50, ramp 1 - 2^-16 .. 1: int8 w = 0.5
+ * exactly, f32 w = 1. */
+static void test_gate_sigmoid(void)
+{
+    static avanim_frame plain[MAXF];
+    make_signal(sig, NSIG, SR);
+    for (uint32_t dtype = 0; dtype < 3; dtype++) {
+        for (int on = 0; on < 2; on++) {
+            tb_spec s = gate_spec(dtype, 0);
+            const uint32_t D = s.n_aam;
+            const size_t n = run_spec(&s, AVANIM_SCHEDULE_EXACT, plain);
+            s.gates = 1;
+            s.gate_bias_mode = on ? 1 : -1;
+            s.gate_lo = on ? 1.0f - 0x1p-16f : 0.0f;
+            s.gate_hi = on ? 1.0f : 0x1p-16f;
+            CHECK_EQ_INT(run_spec(&s, AVANIM_SCHEDULE_EXACT, fa), n);
+            float pose[64];
+            for (uint32_t j = 0; j < D; j++)
+                pose[j] = blob_f32(blob.gate_pose_at, j);
+            const double w = dtype ? 0.5 : on ? 1.0 : 0.0;
+            int ok = 1;
+            for (size_t k = 0; k < n; k++)
+                for (uint32_t j = 0; j < D; j++) {
+                    const double a = plain[k].aam[j], want = a + w * (pose[j] - a);
+                    ok &= fabs(fa[k].aam[j] - want) <= 1e-5 * fmax(1.0, fabs(want));
+                }
+            CHECK(ok);
+        }
+    }
+}
+
+/* A gated model with random gate heads (partial pulls, different every
+ * frame) keeps the animator's invariants: any chunking, a copied state, the
+ * exact schedule's ring only a saving, and the int16-stored int8 weights the
+ * int8 file's bits. */
+static void test_gate_invariants(void)
+{
+    static avanim_frame i8[MAXF];
+    make_signal(sig, NSIG, SR);
+    for (uint32_t dtype = 0; dtype < 3; dtype++) {
+        for (int sched = 0; sched < 2; sched++) {
+            tb_spec s = gate_spec(dtype, 3);
+            s.gate_hi = 1.0f; /* ramp 0 .. 1: w = p */
+            const uint32_t D = s.n_aam;
+            const size_t n = run_spec(&s, sched ? AVANIM_SCHEDULE_EXACT : AVANIM_SCHEDULE_STREAMING,
+                                      fa);
+            CHECK(n > 50);
+            const uint32_t chunks[] = {1, 7, 160};
+            for (size_t k = 0; k < sizeof chunks / sizeof chunks[0]; k++) {
+                CHECK_EQ_INT(run(anim(), sig, NSIG, chunks[k], MAXF, fb), n);
+                CHECK(frames_equal(fa, fb, n));
+            }
+            /* a copy of the state mid-stream carries on identically */
+            const size_t need = avanim_animator_get_size(model());
+            CHECK_EQ_INT(avanim_animator_reset(anim()), AVANIM_OK);
+            size_t used, g1, g2, g3;
+            CHECK_EQ_INT(avanim_animator_process_f32(anim(), sig, NSIG / 2, &used, fb, MAXF, &g1),
+                         AVANIM_OK);
+            memcpy(anim_mem2.b, anim_mem.b, need);
+            memset(anim_mem.b, 0xee, need);
+            avanim_animator *copy = (avanim_animator *)(void *)anim_mem2.b;
+            CHECK_EQ_INT(avanim_animator_process_f32(copy, sig + NSIG / 2, NSIG - NSIG / 2, &used,
+                                                     fb + g1, MAXF, &g2),
+                         AVANIM_OK);
+            CHECK_EQ_INT(avanim_animator_flush(copy, fb + g1 + g2, MAXF, &g3), AVANIM_OK);
+            CHECK_EQ_INT(g1 + g2 + g3, n);
+            CHECK(frames_equal(fa, fb, n));
+            if (sched) { /* the exact schedule without its ring */
+                avanim_config c = avanim_config_default();
+                const size_t small = avanim_animator_get_size_config(model(), &c);
+                c.schedule = AVANIM_SCHEDULE_EXACT;
+                CHECK_EQ_INT(avanim_animator_init(anim_mem.b, small, model(), &c), AVANIM_OK);
+                CHECK_EQ_INT(run(anim(), sig, NSIG, 333, MAXF, fb), n);
+                CHECK(frames_equal(fa, fb, n));
+            }
+            /* the gates do something, every frame differently */
+            static avanim_frame plain[MAXF];
+            s.gates = 0;
+            CHECK_EQ_INT(run_spec(&s, sched ? AVANIM_SCHEDULE_EXACT : AVANIM_SCHEDULE_STREAMING,
+                                  plain),
+                         n);
+            CHECK(aam_diff(fa, plain, n, D) > 0.01);
+            if (dtype == 1 && !sched)
+                memcpy(i8, fa, n * sizeof *fa);
+            if (dtype == 2 && !sched)
+                CHECK(frames_equal(fa, i8, n));
+        }
+    }
+    /* the gated animator needs a little more memory, and says so */
+    tb_spec s = gate_spec(1, 0);
+    CHECK_EQ_INT(load(&s), AVANIM_OK);
+    const size_t plain_size = avanim_animator_get_size(model());
+    s.gates = 4;
+    CHECK_EQ_INT(load(&s), AVANIM_OK);
+    CHECK(avanim_animator_get_size(model()) > plain_size);
+    const size_t gated_need = avanim_animator_get_size_config(model(), NULL);
+    CHECK_EQ_INT(avanim_animator_init(anim_mem.b, gated_need - 1, model(), NULL),
+                 AVANIM_ERR_SMALL_BUFFER);
+    CHECK_EQ_INT(avanim_animator_init(anim_mem.b, gated_need, model(), NULL), AVANIM_OK);
+}
+
 int main(void)
 {
     test_errors();
@@ -454,5 +753,9 @@ int main(void)
     test_empty_push();
     test_misaligned();
     test_nonfinite_output();
+    test_gates();
+    test_gate_rows();
+    test_gate_sigmoid();
+    test_gate_invariants();
     return ctest_summary("test_animator");
 }

@@ -272,9 +272,10 @@ static void test_corrupt_values(void)
 /* Hostile bytes: every truncation and every single-byte change (with the
  * CRC made to match, so the checks behind it are reached) must return an
  * error or a valid model, never crash. */
-static void test_no_crash(void)
+static void test_no_crash(uint32_t gates)
 {
     tb_spec s = tb_default();
+    s.gates = gates; /* and, with gates, section GATE's every byte too */
     s.n_landmarks = 6;
     s.n_mels = s.n_ceps = 4;
     s.h1 = s.h2 = 2;
@@ -379,15 +380,253 @@ static void test_quant(void)
     CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
 }
 
+/* Bytes of a rows x cols matrix of weight type dtype, as the docs count
+ * them (values, then int8's row scales; no padding). */
+static uint32_t matrix_bytes_of(uint32_t rows, uint32_t cols, uint32_t dtype)
+{
+    return dtype == 0 ? 4u * rows * cols
+                      : (dtype == 2 ? 2u : 1u) * rows * cols + 4u * rows;
+}
+
+/* Format 1.3, section GATE: f32, int8 and int16-stored gate heads parse, the
+ * info says how many and counts their bytes and multiply-adds, and every
+ * broken rule gets its own code. */
+static void test_gates(void)
+{
+    avanim_model_info plain, gated;
+    for (uint32_t dtype = 0; dtype < 3; dtype++) {
+        for (uint32_t G = 1; G <= 4; G++) {
+            tb_spec s = tb_default();
+            s.dtype = s.l1_dtype = dtype;
+            s.qact = dtype != 0;
+            CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
+            CHECK_EQ_INT(avanim_model_get_info(model(), &plain), AVANIM_OK);
+            CHECK_EQ_INT(plain.n_gates, 0);
+            s.gates = G;
+            CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
+            CHECK_EQ_INT(blob.buf[6], 3); /* version_minor */
+            CHECK(tb_section(&blob, "GATE") != 0);
+            CHECK_EQ_INT(avanim_model_get_info(model(), &gated), AVANIM_OK);
+            CHECK_EQ_INT(gated.n_gates, G);
+            CHECK_EQ_INT(gated.int8, dtype != 0);
+            const uint32_t rows = s.k_vb * G;
+            CHECK_EQ_INT(gated.weights_bytes - plain.weights_bytes,
+                         matrix_bytes_of(rows, s.dense, dtype) + 4u * rows +
+                             4u * G * (s.n_aam + 2u));
+            CHECK_EQ_INT(gated.macs_per_frame_exact - plain.macs_per_frame_exact, rows * s.dense);
+            CHECK_EQ_INT(gated.macs_per_frame_streaming - plain.macs_per_frame_streaming,
+                         rows * s.dense);
+            /* nothing else changes */
+            CHECK_EQ_INT(gated.dense, plain.dense);
+            CHECK_EQ_INT(gated.k_vb, plain.k_vb);
+            CHECK_NEAR(gated.lookahead_ms, plain.lookahead_ms, 0.0);
+            CHECK(gated.meta && gated.meta_len == plain.meta_len);
+        }
+    }
+    /* gate heads of type 2 beside an int8 DOUT and of type 1 beside type 2:
+     * one quantized family */
+    tb_spec s = tb_default();
+    s.dtype = s.l1_dtype = 1;
+    s.gates = 2;
+    s.gate_dtype = 2;
+    CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
+    CHECK_EQ_INT(avanim_model_get_info(model(), &gated), AVANIM_OK);
+    CHECK_EQ_INT(gated.n_gates, 2);
+    s.dtype = s.l1_dtype = 2;
+    s.gate_dtype = 1;
+    CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
+    /* a wide DNS1 (int8 sums of more than 512 columns) */
+    s = tb_default();
+    s.dtype = s.l1_dtype = 1;
+    s.dense = 700;
+    s.gates = 2;
+    CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
+    /* the ramp: lo = 0 and hi = 1 are allowed */
+    s = tb_default();
+    s.gates = 2;
+    s.gate_lo = 0.0f;
+    s.gate_hi = 1.0f;
+    CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
+
+    /* weight type: f32 exactly when DOUT's is; unknown types */
+    const struct {
+        uint32_t dtype, gate_dtype;
+    } bad_type[] = {{0, 1}, {0, 2}, {1, 0}, {2, 0}, {0, 3}, {1, 3}, {1, 7}, {0, 0xfffffffeu}};
+    for (size_t k = 0; k < sizeof bad_type / sizeof bad_type[0]; k++) {
+        s = tb_default();
+        s.dtype = s.l1_dtype = bad_type[k].dtype;
+        s.gates = 1;
+        s.gate_dtype = bad_type[k].gate_dtype;
+        CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_TYPE);
+    }
+
+    /* dimensions */
+    for (uint32_t dtype = 0; dtype < 2; dtype++) {
+        s = tb_default();
+        s.dtype = s.l1_dtype = dtype;
+        s.gates = 5; /* AVANIM_MAX_GATES + 1 */
+        CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_LIMIT);
+        s.gates = 1000;
+        CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_LIMIT);
+        s.gates = 1;
+        s.gate_in_delta = 1;
+        CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_DIM);
+        s.gate_in_delta = 0xffffffffu; /* dense - 1 */
+        CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_DIM);
+        s.gate_in_delta = 0;
+        s.gate_kvb_delta = 2; /* still odd */
+        CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_DIM);
+        s.gate_kvb_delta = 0xfffffffeu; /* k_vb - 2 = 1 */
+        CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_DIM);
+        s.gate_kvb_delta = 0;
+        CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
+        /* n_gates = 0 in a GATE that is there */
+        tb_u32(&blob, tb_section(&blob, "GATE") + 4u, 0);
+        tb_fix_crc(&blob);
+        CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_DIM);
+    }
+
+    /* the ramps: 0 <= lo < hi <= 1 */
+    const float ramps[][2] = {{0.5f, 0.5f}, {0.7f, 0.3f}, {-0.1f, 0.5f}, {0.2f, 1.5f},
+                              {-1e-7f, 0.5f}, {0.2f, 1.0000001f}, {NAN, 0.5f},
+                              {0.2f, NAN}, {0.0f, INFINITY}, {-INFINITY, 0.5f}};
+    for (size_t k = 0; k < sizeof ramps / sizeof ramps[0]; k++) {
+        s = tb_default();
+        s.gates = 3;
+        s.gate_lo = ramps[k][0];
+        s.gate_hi = ramps[k][1];
+        CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_VALUE);
+    }
+    /* one bad ramp among good ones: the last gate's */
+    for (uint32_t dtype = 0; dtype < 2; dtype++) {
+        s = tb_default();
+        s.dtype = s.l1_dtype = dtype;
+        s.gates = 3;
+        CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
+        tb_patch_f32(&blob, blob.gate_lo_at + 8u, 0.7f); /* lo == hi */
+        CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_VALUE);
+        tb_patch_f32(&blob, blob.gate_lo_at + 8u, 0.3f);
+        CHECK_EQ_INT(parse_blob(blob.size), AVANIM_OK);
+        tb_patch_f32(&blob, blob.gate_hi_at + 8u, 1.01f);
+        CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_VALUE);
+    }
+
+    /* non-finite or huge values in every array */
+    for (uint32_t dtype = 0; dtype < 2; dtype++) {
+        s = tb_default();
+        s.dtype = s.l1_dtype = dtype;
+        s.gates = 2;
+        s.gate_nan_pose = 1;
+        CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_VALUE);
+        s.gate_nan_pose = 0;
+        const float bad[] = {NAN, INFINITY, -INFINITY, 1.5e6f, -3e38f};
+        for (size_t k = 0; k < sizeof bad / sizeof bad[0]; k++) {
+            tb_build(&blob, &s);
+            tb_patch_f32(&blob, blob.gate_bias_at + 4u * 5u, bad[k]); /* the last bias */
+            CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_VALUE);
+            tb_build(&blob, &s);
+            tb_patch_f32(&blob, blob.gate_pose_at + 4u, bad[k]);
+            CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_VALUE);
+            if (dtype == 0) {
+                tb_build(&blob, &s);
+                tb_patch_f32(&blob, blob.gate_w_at + 4u * 9u, bad[k]);
+                CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_VALUE);
+            } else { /* an int8 row scale: its own code */
+                tb_build(&blob, &s);
+                tb_patch_f32(&blob, blob.gate_scale_at + 4u * 5u, bad[k]);
+                CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_SCALE);
+            }
+        }
+        /* the largest allowed magnitude is fine */
+        tb_build(&blob, &s);
+        tb_patch_f32(&blob, blob.gate_pose_at + 4u, 1e6f);
+        tb_patch_f32(&blob, blob.gate_bias_at, -1e6f);
+        CHECK_EQ_INT(parse_blob(blob.size), AVANIM_OK);
+    }
+    s = tb_default();
+    s.dtype = s.l1_dtype = 1;
+    s.gates = 2;
+    for (int k = 0; k < 2; k++) {
+        tb_build(&blob, &s);
+        tb_patch_f32(&blob, blob.gate_scale_at + 4u * 2u, k ? -0.01f : 0.0f);
+        CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_SCALE);
+    }
+    /* type 2: every stored value an int8 */
+    s = tb_default();
+    s.dtype = s.l1_dtype = 2;
+    s.gates = 2;
+    CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
+    {
+        static const uint8_t bad16[][2] = {{0x80, 0x00}, {0x7f, 0xff}, {0x00, 0x01}};
+        for (size_t k = 0; k < sizeof bad16 / sizeof bad16[0]; k++) {
+            tb_build(&blob, &s);
+            blob.buf[blob.gate_w_at + 6u] = bad16[k][0];
+            blob.buf[blob.gate_w_at + 7u] = bad16[k][1];
+            tb_fix_crc(&blob);
+            CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_VALUE);
+        }
+        tb_build(&blob, &s);
+        blob.buf[blob.gate_w_at + 6u] = 0x80; /* -128 */
+        blob.buf[blob.gate_w_at + 7u] = 0xff;
+        tb_fix_crc(&blob);
+        CHECK_EQ_INT(parse_blob(blob.size), AVANIM_OK);
+    }
+
+    /* section size: exactly what the dimensions give */
+    const int extra[] = {4, 16, 1, -4, -1};
+    for (uint32_t dtype = 0; dtype < 3; dtype++) {
+        for (size_t k = 0; k < sizeof extra / sizeof extra[0]; k++) {
+            s = tb_default();
+            s.dtype = s.l1_dtype = dtype;
+            s.gates = 2;
+            s.gate_extra_bytes = extra[k];
+            CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_SIZE);
+        }
+    }
+    /* a GATE too short for its header */
+    s = tb_default();
+    s.gates = 1;
+    CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
+    {
+        uint32_t row = 0;
+        while (memcmp(blob.buf + 64u + 16u * row, "GATE", 4) != 0)
+            row++;
+        const uint32_t cuts[] = {0, 8, 15};
+        for (size_t k = 0; k < 3; k++) {
+            tb_u32(&blob, 64u + 16u * row + 8u, cuts[k]);
+            tb_fix_crc(&blob);
+            CHECK_EQ_INT(parse_blob(blob.size), AVANIM_ERR_MODEL_SIZE);
+        }
+    }
+    /* a refused GATE leaves no usable model */
+    s = tb_default();
+    s.gates = 1;
+    s.gate_lo = 0.9f;
+    s.gate_hi = 0.1f;
+    CHECK_EQ_INT(parse_spec(&s), AVANIM_ERR_MODEL_VALUE);
+    CHECK_EQ_INT(avanim_model_get_info(model(), &gated), AVANIM_ERR_STATE);
+    CHECK_EQ_INT(avanim_animator_get_size(model()), 0);
+    /* the new field is zero after a GATE-less parse that follows a gated one */
+    s = tb_default();
+    s.gates = 4;
+    CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
+    s.gates = 0;
+    CHECK_EQ_INT(parse_spec(&s), AVANIM_OK);
+    CHECK_EQ_INT(avanim_model_get_info(model(), &plain), AVANIM_OK);
+    CHECK_EQ_INT(plain.n_gates, 0);
+}
+
 int main(void)
 {
     test_valid();
     test_quant();
+    test_gates();
     test_arguments();
     test_container_errors();
     test_content_errors();
     test_corrupt_values();
-    test_no_crash();
+    test_no_crash(0);
+    test_no_crash(2);
     for (int e = 0; e >= -40; e--)
         CHECK(avanim_strerror(e) != NULL);
     CHECK(strcmp(avanim_strerror(AVANIM_ERR_MODEL_CRC), "unknown error") != 0);
