@@ -192,3 +192,22 @@ def test_split_gate_spec(spec, base, w) -> None:
 def test_split_gate_spec_refuses(spec) -> None:
     with pytest.raises(ValueError, match="gate weight"):
         split_gate_spec(spec)
+
+
+def test_ramps_command(gated, tmp_path) -> None:
+    """``python -m avanim_train.avm ramps``: new ramps, the same network;
+    bad pairs are refused with a message and no file."""
+    from avanim_train.avm import main
+
+    src, dst = tmp_path / "g.avm", tmp_path / "r.avm"
+    src.write_bytes(write_avm(gated))
+    assert main(["ramps", str(src), str(dst), "0.02,0.1", "0.3,0.7"]) == 0
+    m = read_avm(dst.read_bytes())
+    np.testing.assert_array_equal(m.gates.lo, np.float32([0.02, 0.3]))
+    np.testing.assert_array_equal(m.gates.hi, np.float32([0.1, 0.7]))
+    np.testing.assert_array_equal(m.gates.layer.W, gated.gates.layer.W)
+    for bad in (["0.2,0.1", "0.3,0.7"], ["0.2,0.3"], ["a,b", "0.3,0.7"]):
+        out = tmp_path / "bad.avm"
+        with pytest.raises(SystemExit):
+            main(["ramps", str(src), str(out), *bad])
+        assert not out.exists()

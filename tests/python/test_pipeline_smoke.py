@@ -23,6 +23,7 @@ def test_smoke_run(tmp_path: Path):
     assert a["val"][-1] < a["val"][0]
     assert c["train"][-1] < c["train"][0]
     assert res["c_f32_frames"] == res["want_frames"] > 50
+    assert res["n_gates"] == 2  # the export carries the gate heads (section GATE)
     scale = max(1.0, res["want_std"])
     assert res["c_f32_max"] <= 1e-4 * scale  # float path, docs/inference.md section 8
     assert res["c_int8_rmse"] <= 0.02 * res["want_std"]

@@ -992,7 +992,10 @@ def read_avm(data: bytes) -> AvmModel:
 def main(argv: list[str] | None = None) -> int:
     """``python -m avanim_train.avm widen IN OUT [--layers L1FW,L2BW,...]``:
     rewrite an int8 model with those layers' weights stored as int16
-    (:func:`widen`; the firmware build of ``make mcu-test`` uses it)."""
+    (:func:`widen`; the firmware build of ``make mcu-test`` uses it).
+    ``python -m avanim_train.avm ramps IN OUT LO,HI [LO,HI ...]``: the same
+    model with other gate ramps (section GATE), one pair per gate; the
+    network is unchanged, so the ramps can be chosen after training."""
     import argparse
 
     ap = argparse.ArgumentParser(prog="python -m avanim_train.avm", description=main.__doc__)
@@ -1003,9 +1006,32 @@ def main(argv: list[str] | None = None) -> int:
     w.add_argument("--layers", default=",".join(WIDEN_DEFAULT),
                    help="comma-separated section tags (default: the four LSTM layers; "
                         "'' writes the model unchanged)")
+    r = sub.add_parser("ramps", help="set the gate ramps of section GATE")
+    r.add_argument("input")
+    r.add_argument("output")
+    r.add_argument("ramps", nargs="+", metavar="LO,HI", help="one pair per gate, 0 <= LO < HI <= 1")
     args = ap.parse_args(argv)
     with open(args.input, "rb") as f:
         model = read_avm(f.read())
+    if args.cmd == "ramps":
+        if model.gates is None:
+            ap.error(f"{args.input} has no section GATE")
+        try:
+            pairs = [tuple(float(v) for v in p.split(",")) for p in args.ramps]
+        except ValueError:
+            ap.error("each ramp is LO,HI (two numbers)")
+        if len(pairs) != model.gates.n_gates or any(len(p) != 2 for p in pairs):
+            ap.error(f"{model.gates.n_gates} gates: give {model.gates.n_gates} LO,HI pairs")
+        lo = np.array([p[0] for p in pairs], np.float32)
+        hi = np.array([p[1] for p in pairs], np.float32)
+        try:
+            out = write_avm(dataclasses.replace(model, gates=dataclasses.replace(model.gates, lo=lo, hi=hi)))
+        except ValueError as e:
+            ap.error(str(e))
+        with open(args.output, "wb") as f:
+            f.write(out)
+        print(f"{args.output}: gate ramps " + " ".join(f"{a:g}..{b:g}" for a, b in pairs))
+        return 0
     tags = tuple(t for t in args.layers.split(",") if t) if model.is_int8 else ()
     out = write_avm(widen(model, tags)) if tags else write_avm(model)
     with open(args.output, "wb") as f:

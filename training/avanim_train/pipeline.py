@@ -776,12 +776,13 @@ def smoke(out_dir: Path) -> dict:
                         phones=_phones_at_times(segs, times)))
     tc = TrainConfig(hidden1=8, hidden2=8, dense=16, epochs=4, batch=64, lr=5e-3,
                      windows_per_epoch=1024)
-    model = fit(cfg, conf, utts[:8], utts[8:], "co:2@0.5", tc)
+    # with the gate heads: the C core must apply them as stage_c.predict does
+    model = fit(cfg, conf, utts[:8], utts[8:], "co:2@0.5+gate:1", tc, face=face)
     f32 = to_avm(model.net, conf, model.norm_mean, model.norm_inv_std, face.avm_aam(),
                  model.t_mean, model.t_std, meta={"kind": "smoke"})
     i8 = to_avm(model.net, conf, model.norm_mean, model.norm_inv_std, face.avm_aam(),
                 model.t_mean, model.t_std, meta={"kind": "smoke"}, int8=True)
-    res = {"stage_a": hist_a, "stage_c": model.history}
+    res = {"stage_a": hist_a, "stage_c": model.history, "n_gates": f32.gates.n_gates if f32.gates else 0}
     x = read_audio(entries[9]).astype("<f4")
     pcm = out_dir / "clip.f32"
     x.tofile(pcm)
