@@ -163,8 +163,9 @@ def _rest_calibrated(face: FaceModel, k: int) -> Control:
 #: mouth_open below which stage A's own closure is kept, and above which the
 #: prior pulls in full (stage_a.ArticulatoryPrior.gate).
 PRIOR_GATE = (0.05, 0.15)
-# The gate heads' ramp (section GATE): no pull below p = 0.3, the full pose above 0.7.
-GATE_RAMP = (0.3, 0.7)
+#: The gate heads' ramps (section GATE: no pull below lo, the full pose above
+#: hi), closure then rest; what a training writes into the model.
+GATE_RAMPS = ((0.01, 0.05), (0.5, 0.9))
 
 
 def load_prior(face: FaceModel, gate: tuple[float, float] = PRIOR_GATE) -> ArticulatoryPrior:
@@ -507,7 +508,7 @@ def fit(cfg: PipelineConfig, conf: Conf, train_utts: list[Utt], val_utts: list[U
         prior = load_prior(face)
         with torch.no_grad():
             net.gate_poses.copy_(torch.from_numpy(np.stack([prior.closed, prior.rest]).astype(np.float32)))
-            net.gate_ramp.copy_(torch.tensor([list(GATE_RAMP)] * G))
+            net.gate_ramp.copy_(torch.tensor([list(r) for r in GATE_RAMPS[:G]]))
     return Trained(net, conf, mean, inv_std, t_mean, t_std, hist, loss_spec_full, target)
 
 
@@ -602,7 +603,7 @@ def _save_result(name: str, res: dict) -> None:
 #: CO over the three mouth modes {a(2), a(5), a(9)}, plus the closure term on
 #: the mouth opening (losses.closure_loss, weight 8; 4 until session 5, whose
 #: validation speakers chose 8): issue 10's real voices.
-DEFAULT_LOSS = "co:2,5,9@0.1+close:8"
+DEFAULT_LOSS = "co:2,5,9@0.1+gate:2"
 MSE_LOSS = "mse"
 
 
