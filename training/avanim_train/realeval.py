@@ -323,8 +323,11 @@ def _table_rows(results: dict[str, dict[str, dict]], groups: list[str]) -> list[
             if not m or m["n_utterances"] == 0:
                 cells.append("-")
             else:
-                cells.append(f"{_fmt(m['closure_hit']).strip()} / {_fmt(m['rest_closed']).strip()} / "
-                             f"{_fmt(m['r']).strip()}")
+                cell = (f"{_fmt(m['closure_hit']).strip()} / {_fmt(m['rest_closed']).strip()} / "
+                        f"{_fmt(m['r']).strip()}")
+                if m.get("level") is not None:  # the vowel level L, where it was recorded
+                    cell += f" / {_fmt(m['level']).strip()}"
+                cells.append(cell)
         rows.append(f"| {system} | " + " | ".join(cells) + " |")
     return rows
 
@@ -344,7 +347,9 @@ def card_section(test: dict, ablations: dict | None, figure_rel: str | None) -> 
              "Each cell is **closure_hit / rest_closed / r** (`training/avanim_train/metrics.py`: the "
              "share of /p b m/ of 30 ms or more whose minimum mouth_open is at most 0.25 L, L the "
              "median vowel peak; the share of pauses of 200 ms or more whose median mouth_open is at "
-             "most 0.2 L; the correlation with a phone-only openness track). "
+             "most 0.2 L; the correlation with a phone-only openness track), then, where it was "
+             "recorded, **L** itself: how far the mouth opens on vowels (mouth_open, 1 = s1's wide "
+             "vowel; stage A's targets reach 0.54). "
              "Goal: closure 0.90 clean, 0.80 babble; rest 0.95; r 0.75.", "",
              f"Material ({test['split']} speakers): {counts}.", "",
              *_table_rows(res, groups), "",
