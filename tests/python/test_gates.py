@@ -20,16 +20,8 @@ from avanim_train.avm import DTYPE_F32, DTYPE_INT8, Conf, quantize, read_avm, wi
 from avanim_train.blstm import AudioToAam, NetConfig, to_avm
 from avanim_train.losses import split_gate_spec
 from avanim_train.randmodel import random_model, training_like_signal
-from avanim_train.stage_c import apply_gates, gate_labels
-
-
-def _table(blob: bytes) -> dict[str, tuple[int, int]]:
-    n = struct.unpack_from("<I", blob, 20)[0]
-    out = {}
-    for i in range(n):
-        tag, off, size, _ = struct.unpack_from("<4s3I", blob, 64 + 16 * i)
-        out[tag.decode()] = (off, size)
-    return out
+from avanim_train.stage_c import gate_labels
+from test_avm import table as _table
 
 
 @pytest.fixture(scope="module")
@@ -125,9 +117,6 @@ def test_reference_applies_the_documented_pull(gated) -> None:
     bare = R.run(dataclasses.replace(gated, gates=None), x)
     z = f.gate_logits
     np.testing.assert_allclose(f.aam, _gates_by_hand(gated.gates, bare.aam, z), rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(apply_gates(bare.aam, z, gated.gates.poses,
-                                           np.stack([gated.gates.lo, gated.gates.hi], 1)),
-                               f.aam, rtol=1e-6, atol=1e-6)
     p = 1.0 / (1.0 + np.exp(-z))
     off = (p[:, 0] <= 0.3) & (p[:, 1] <= 0.2)
     full = p[:, 1] >= 0.9                      # gate 1 (the last) fully on

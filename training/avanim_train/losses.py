@@ -413,6 +413,17 @@ def opening_loss(m_target: torch.Tensor, m_pred: torch.Tensor, open_above: float
     return (wide * torch.relu(m_target - m_pred) ** 2).mean()
 
 
+def _term_weight(spec: str, word: str, tag: str, value: str) -> float:
+    """The weight W of a ``+tag:W`` term of ``spec``: a number >= 0."""
+    try:
+        w = float(value)
+    except ValueError:
+        raise ValueError(f"{spec!r}: the {word} weight after '+{tag}:' must be a number") from None
+    if not w >= 0:
+        raise ValueError(f"{spec!r}: the {word} weight must be >= 0")
+    return w
+
+
 def split_mouth_spec(spec: str) -> tuple[str, float, float]:
     """``"co:2,5,9@0.1+close:4+open:2"`` -> ``("co:2,5,9@0.1", 4.0, 2.0)``: the
     paper's loss and the weights of :func:`closure_loss` and
@@ -423,13 +434,7 @@ def split_mouth_spec(spec: str) -> tuple[str, float, float]:
         name, sep, value = term.partition(":")
         if not sep or name not in weights:
             raise ValueError(f"{spec!r}: unknown term {term!r} (expected +close:W or +open:W)")
-        try:
-            w = float(value)
-        except ValueError:
-            raise ValueError(f"{spec!r}: the {name} weight after '+{name}:' must be a number") from None
-        if not w >= 0:
-            raise ValueError(f"{spec!r}: the {name} weight must be >= 0")
-        weights[name] = w
+        weights[name] = _term_weight(spec, name, name, value)
     return base, weights["close"], weights["open"]
 
 
@@ -440,16 +445,11 @@ def split_gate_spec(spec: str) -> tuple[str, float]:
     base, *terms = spec.split("+")
     keep, w = [base], 0.0
     for term in terms:
-        name, sep, value = term.partition(":")
-        if name != "gate":
+        name, _, value = term.partition(":")
+        if name == "gate":
+            w = _term_weight(spec, "gate", "gate", value)
+        else:
             keep.append(term)
-            continue
-        try:
-            w = float(value)
-        except ValueError:
-            raise ValueError(f"{spec!r}: the gate weight after '+gate:' must be a number") from None
-        if not w >= 0:
-            raise ValueError(f"{spec!r}: the gate weight must be >= 0")
     return "+".join(keep), w
 
 
@@ -459,10 +459,4 @@ def split_closure_spec(spec: str) -> tuple[str, float]:
     base, sep, weight = spec.partition("+close:")
     if not sep:
         return spec, 0.0
-    try:
-        lam = float(weight)
-    except ValueError:
-        raise ValueError(f"{spec!r}: the closure weight after '+close:' must be a number") from None
-    if not lam >= 0:
-        raise ValueError(f"{spec!r}: the closure weight must be >= 0")
-    return base, lam
+    return base, _term_weight(spec, "closure", "close", weight)

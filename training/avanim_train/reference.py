@@ -474,17 +474,19 @@ def overlap_average(preds: np.ndarray, n_out: int) -> np.ndarray:
     return total / k_vb
 
 
-def apply_gates(gates, a: np.ndarray, logits: np.ndarray) -> np.ndarray:
+def apply_gates(a: np.ndarray, logits: np.ndarray, poses: np.ndarray, lo: np.ndarray,
+                hi: np.ndarray) -> np.ndarray:
     """Section 5's gates (section ``GATE``) on the averaged frames: gate g,
     in order, pulls ``a`` (n, D_V) to ``poses[g]`` by ``w = clip((sigmoid(z)
-    - lo) / (hi - lo), 0, 1)``, z (n,) its averaged logit."""
+    - lo[g]) / (hi[g] - lo[g]), 0, 1)``, z = ``logits[:, g]`` its averaged
+    logit. The training code's predictions use it too (stage_c.predict)."""
     a = np.array(a)
-    dt = a.dtype
+    dt = a.dtype if np.issubdtype(a.dtype, np.floating) else np.float64
+    a = a.astype(dt)
     p = 1.0 / (1.0 + np.exp(-np.asarray(logits, np.float64)))
-    for g in range(gates.n_gates):
-        lo, hi = float(gates.lo[g]), float(gates.hi[g])
-        w = np.clip((p[:, g] - lo) / (hi - lo), 0.0, 1.0).astype(dt)
-        a = a + w[:, None] * (gates.poses[g].astype(dt)[None, :] - a)
+    for g in range(len(poses)):
+        w = np.clip((p[:, g] - float(lo[g])) / (float(hi[g]) - float(lo[g])), 0.0, 1.0).astype(dt)
+        a = a + w[:, None] * (np.asarray(poses[g]).astype(dt)[None, :] - a)
     return a
 
 
@@ -567,7 +569,8 @@ def run(model: AvmModel, signal: np.ndarray, rate: int | None = None,
     aam, logits = avg[:, :conf.n_aam], None
     if model.gates is not None:
         logits = avg[:, conf.n_aam:]
-        aam = apply_gates(model.gates, aam, logits)
+        g = model.gates
+        aam = apply_gates(aam, logits, g.poses, g.lo, g.hi)
     landmarks, controls = synthesize(model.aam, aam)
     time_s = (np.arange(n_out) * conf.stride * conf.hop / conf.sample_rate).astype(dtype)
     return Frames(time_s, aam, landmarks, controls, logits)

@@ -100,19 +100,6 @@ def gate_labels(phones: np.ndarray, frame_s: float, min_pause_s: float = 0.15) -
     return out
 
 
-def apply_gates(a: np.ndarray, logits: np.ndarray, poses: np.ndarray, ramp: np.ndarray) -> np.ndarray:
-    """The core's gates (docs/inference.md section 5) on AAM frames ``a``
-    ``(n, D)`` with their averaged logits ``(n, G)``: gate g pulls the frame
-    to ``poses[g]`` by ``clip((sigmoid(logit) - lo) / (hi - lo), 0, 1)``."""
-    a = np.asarray(a, np.float64).copy()
-    p = 1.0 / (1.0 + np.exp(-np.asarray(logits, np.float64)))
-    for g in range(poses.shape[0]):
-        lo, hi = float(ramp[g][0]), float(ramp[g][1])
-        w = np.clip((p[:, g] - lo) / (hi - lo), 0.0, 1.0)
-        a += w[:, None] * (np.asarray(poses[g], np.float64)[None, :] - a)
-    return a
-
-
 def norm_stats(utts: list[Utt]) -> tuple[np.ndarray, np.ndarray]:
     """Per-cepstrum mean and inverse std over the training utterances."""
     c = np.concatenate([u.raw_ceps for u in utts])
@@ -208,7 +195,8 @@ def predict(net: AudioToAam, data: Windows, t_mean: np.ndarray, t_std: np.ndarra
         avg = overlap_average(z[at:at + n + ext])
         a = avg[:, :D] * t_std + t_mean
         if G and gated:
-            a = apply_gates(a, avg[:, D:], net.gate_poses.numpy(), net.gate_ramp.numpy())
+            ramp = net.gate_ramp.numpy()
+            a = reference.apply_gates(a, avg[:, D:], net.gate_poses.numpy(), ramp[:, 0], ramp[:, 1])
         res.append(a)
         at += n + ext
     return res
