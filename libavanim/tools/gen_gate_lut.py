@@ -38,7 +38,6 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from ctable import c_float  # noqa: E402  (beside this script)
 import ctable  # noqa: E402
 
 STEPS = 32               # segments per unit of v
@@ -226,11 +225,7 @@ def render(lut):
     out.append('#include "gates.h"')
     out.append("")
     out.append("const float av_gate_lut[AV_GATE_LUT_LEN] = {")
-    pairs = lut.reshape(-1, 2)
-    per_line = 2
-    for k in range(0, len(pairs), per_line):
-        row = "  ".join("%s, %s," % (c_float(a), c_float(b)) for a, b in pairs[k:k + per_line])
-        out.append("    %s" % row)
+    out += ctable.c_rows(lut.reshape(-1), per_line=4, group=2)  # two (A, B) pairs a line
     out.append("};")
     return "\n".join(out) + "\n"
 

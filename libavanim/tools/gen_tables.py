@@ -16,7 +16,6 @@ import numpy as np
 import scipy.signal
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from ctable import c_float  # noqa: E402  (beside this script)
 import ctable  # noqa: E402
 
 TAPS = 161
@@ -77,10 +76,7 @@ def render(h32):
     out.append('#include "frontend.h"')
     out.append("")
     out.append("const float av_decim3_taps[AV_DECIM3_TAPS] = {")
-    per_line = 4
-    for i in range(0, TAPS, per_line):
-        row = ", ".join(c_float(v) for v in h32[i:i + per_line])
-        out.append("    %s," % row)
+    out += ctable.c_rows(h32[:TAPS], per_line=4)
     out.append("};")
     return "\n".join(out) + "\n"
 
