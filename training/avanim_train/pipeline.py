@@ -600,9 +600,10 @@ def _save_result(name: str, res: dict) -> None:
 # ---------------------------------------------------------- the default
 
 
-#: CO over the three mouth modes {a(2), a(5), a(9)}, plus the closure term on
-#: the mouth opening (losses.closure_loss, weight 8; 4 until session 5, whose
-#: validation speakers chose 8): issue 10's real voices.
+#: CO over the three mouth modes {a(2), a(5), a(9)}, plus the gate heads'
+#: cross-entropy (weight 2; section GATE, ramps GATE_RAMPS), chosen in
+#: session 6 on issue 10's validation speakers over the closure term on the
+#: mouth opening (+close:8 in session 5, +close:4 before).
 DEFAULT_LOSS = "co:2,5,9@0.1+gate:2"
 MSE_LOSS = "mse"
 

@@ -71,32 +71,21 @@ def cepstra_for(conf: Conf, signal: np.ndarray) -> np.ndarray:
     return reference.mfcc(x, conf).astype(np.float32)
 
 
-GATE_NAMES = ("closure", "rest")
-
-
 def gate_labels(phones: np.ndarray, frame_s: float, min_pause_s: float = 0.15) -> np.ndarray:
     """(n_out, 2) targets of the gate heads from the phone at each output
     frame: 1 where the lips are shut on /p b m/ (gate 0), 1 inside a pause of
     at least ``min_pause_s`` (gate 1; the prior's own minimum, so the heads
     learn where stage B pulls the targets to s1's closed and rest poses)."""
     from .align import PHONE_INDEX, SIL
+    from .metrics import true_runs
 
     ph = np.asarray(phones)
     out = np.zeros((len(ph), 2), np.float32)
     out[:, 0] = np.isin(ph, [PHONE_INDEX[p] for p in ("P", "B", "M")])
-    sil = ph == PHONE_INDEX[SIL]
     need = max(1, int(np.ceil(min_pause_s / frame_s - 1e-9)))
-    i = 0
-    while i < len(ph):
-        if not sil[i]:
-            i += 1
-            continue
-        j = i
-        while j < len(ph) and sil[j]:
-            j += 1
-        if j - i >= need:
-            out[i:j, 1] = 1.0
-        i = j
+    for lo, hi in true_runs(ph == PHONE_INDEX[SIL]):
+        if hi - lo >= need:
+            out[lo:hi, 1] = 1.0
     return out
 
 
