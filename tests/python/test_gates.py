@@ -200,3 +200,70 @@ def test_ramps_command(gated, tmp_path) -> None:
         with pytest.raises(SystemExit):
             main(["ramps", str(src), str(out), *bad])
         assert not out.exists()
+
+
+def test_gate_labels_quiet_pauses() -> None:
+    """With ``quiet_db``, a silence frame is a pause only where its level is
+    that far below the median of the speech frames; the rest of the run can
+    still make a pause if it is long enough."""
+    sil, aa = PHONE_INDEX["SIL"], PHONE_INDEX["AA"]
+    phones = np.array([sil] * 6 + [aa] * 4 + [sil] * 12 + [aa] * 3, np.int16)
+    level = np.full(len(phones), -30.0)
+    level[6:10] = 0.0
+    level[22:] = 2.0                  # speech median 0 dB
+    level[12:15] = -5.0               # a hesitation inside the pause: only 6 dB down
+    lab = gate_labels(phones, 0.03, level_db=level, quiet_db=10.0)
+    want = np.zeros(len(phones))
+    want[:6] = 1                      # 31 dB below the speech: a pause
+    want[15:22] = 1                   # 7 quiet frames after the hesitation (>= 5 needed)
+    np.testing.assert_array_equal(lab[:, 1], want)   # 10, 11 quiet but only 2 frames
+    np.testing.assert_array_equal(lab[:, 0], gate_labels(phones, 0.03)[:, 0])
+    # off (0 dB) or no speech: the aligner's runs as they are
+    np.testing.assert_array_equal(gate_labels(phones, 0.03, level_db=level)[:, 1],
+                                  gate_labels(phones, 0.03)[:, 1])
+    only = np.array([sil] * 8, np.int16)
+    assert gate_labels(only, 0.03, level_db=np.zeros(8), quiet_db=10.0)[:, 1].sum() == 8
+    with pytest.raises(ValueError, match="one level per frame"):
+        gate_labels(phones, 0.03, level_db=level[:-1], quiet_db=10.0)
+
+
+def test_frame_levels_db_is_the_mean_log_mel_energy() -> None:
+    """c0 of the orthonormal DCT over n_mels = n_ceps is sum(log E) / sqrt(n):
+    the level read back is 10 log10 of the geometric mean mel energy."""
+    from avanim_train.stage_c import frame_levels_db
+
+    rng = np.random.default_rng(1)
+    n = 8
+    logs = rng.normal(size=(10, n))
+    ceps = logs @ R.dct_matrix(n, n).T
+    lev = frame_levels_db(ceps, 4, 3)          # output frame k reads MFCC frame 3k
+    np.testing.assert_allclose(lev, 10 * np.log10(np.exp(logs[[0, 3, 6, 9]].mean(1))), rtol=1e-12)
+
+
+def test_windows_take_pause_levels_from_the_clean_twin() -> None:
+    """An augmented copy (same id, noise over the pause) keeps the clean
+    recording's pause labels; a copy of another length (speed perturbation)
+    reads the clean levels stretched to its own frames."""
+    from avanim_train.stage_c import Utt, Windows
+
+    sil, aa = PHONE_INDEX["SIL"], PHONE_INDEX["AA"]
+    conf = Conf(n_mels=12, n_ceps=12, window=9, left=5, right=3, k_vb=3, stride=2, n_aam=4)
+
+    def utt(n_out: int, cond: str, pause_c0: float) -> Utt:
+        phones = np.array([aa] * (n_out // 3) + [sil] * (n_out - 2 * (n_out // 3)) + [aa] * (n_out // 3), np.int16)
+        ceps = np.zeros((2 * n_out + 20, 12), np.float32)
+        ceps[:, 0] = 40.0                                  # speech
+        ceps[2 * (n_out // 3):2 * (n_out - n_out // 3), 0] = pause_c0
+        return Utt(id="u1", split="train", speaker="s", source="t", raw_ceps=ceps,
+                   targets=np.zeros((n_out, 4), np.float32), phones=phones, condition=cond)
+
+    clean, noisy, fast = utt(30, "clean", -40.0), utt(30, "random", 40.0), utt(24, "random", 40.0)
+    w = Windows([clean, noisy, fast], conf, np.zeros(12, np.float32), np.ones(12, np.float32),
+                np.zeros(4), np.ones(4), gates=True, quiet_db=10.0)
+    rest = w.Y[:, 5].numpy()
+    np.testing.assert_array_equal(rest[:30], np.isin(np.arange(30), np.arange(10, 20)))
+    np.testing.assert_array_equal(rest[30:60], rest[:30])          # the noisy copy's pause stays
+    np.testing.assert_array_equal(rest[60:], np.isin(np.arange(24), np.arange(8, 16)))
+    alone = Windows([noisy], conf, np.zeros(12, np.float32), np.ones(12, np.float32), np.zeros(4),
+                    np.ones(4), gates=True, quiet_db=10.0)
+    assert alone.Y[:, 5].sum() == 0                                # its own (loud) level: no pause

@@ -11,6 +11,7 @@ from avanim_train.metrics import (
     envelope_follower,
     openness_track,
     pearson,
+    quiet_silences,
     real_voice,
     real_voice_pooled,
     rest_hits,
@@ -110,6 +111,32 @@ def test_pearson_and_pooling():
     assert res["rest_closed"] == pytest.approx(2 / 3) and res["n_silence"] == 3
     assert res["r"] == pytest.approx(0.7) and res["n_utterances"] == 2 and res["n_no_vowel"] == 1
     assert res["level"] == pytest.approx(0.75)  # the median of L 1.0 and 0.5; the NaN one is left out
+
+
+def test_quiet_silences_and_rest_over_them():
+    """A pause counts as quiet when its interior's median 10 ms level is
+    10 dB or more below the speech segments' median level."""
+    sr = 16000
+    segs = [(0.0, 0.3, "SIL"), (0.3, 0.6, "AA"), (0.6, 0.9, "SIL"), (0.9, 1.2, "AE"),
+            (1.2, 1.5, "SIL"), (1.5, 1.6, "M"), (1.6, 1.65, "SIL")]
+    t = np.arange(int(1.65 * sr)) / sr
+    amp = np.zeros_like(t)
+    amp[(t >= 0.3) & (t < 0.6)] = 1.0
+    amp[(t >= 0.9) & (t < 1.2)] = 1.0
+    amp[(t >= 1.5) & (t < 1.6)] = 1.0
+    amp[t < 0.3] = 10 ** (-30 / 20)                   # 30 dB down: quiet
+    amp[(t >= 0.6) & (t < 0.9)] = 10 ** (-9 / 20)     # 9 dB down: a hesitation, not quiet
+    amp[(t >= 1.2) & (t < 1.5)] = 10 ** (-11 / 20)    # 11 dB down: quiet
+    x = amp * np.sin(2 * np.pi * 200 * t)             # a whole number of periods per 10 ms
+    assert quiet_silences(x, sr, segs) == [True, False, True]   # the 50 ms pause is not counted
+    assert quiet_silences(x, sr, segs, below_db=8.0) == [True, True, True]
+    assert quiet_silences(np.zeros(sr), sr, [(0.0, 1.0, "SIL")]) == [False]  # no speech to compare with
+    res = real_voice_pooled([{"level": 1.0, "closures": [], "rests": [True, False, False],
+                              "quiet": [True, False, True], "r": 0.5}])
+    assert res["rest_closed"] == pytest.approx(1 / 3)
+    assert res["rest_quiet"] == 0.5 and res["n_quiet"] == 2
+    with pytest.raises(ValueError, match="one bool per"):
+        real_voice_pooled([{"level": 1.0, "closures": [], "rests": [True], "quiet": [], "r": 0.5}])
 
 
 def test_real_voice_on_a_track_that_follows_the_phones():

@@ -77,6 +77,9 @@ class NetConfig:
     #: gate heads (section GATE): logits of "the lips are shut" (0) and "at
     #: rest in a pause" (1) for each of the K_VB frames; 0 = none
     n_gates: int = 0
+    #: training only: a phone classifier beside the heads (logits of the
+    #: K_VB frames' phones, align.PHONES), never exported; 0 = none
+    n_phones: int = 0
 
     @property
     def right(self) -> int:
@@ -101,19 +104,26 @@ class AudioToAam(nn.Module):
             # where each gate pulls (AAM vectors) and its ramp: set by the trainer
             self.register_buffer("gate_poses", torch.zeros(G, cfg.n_aam))
             self.register_buffer("gate_ramp", torch.tensor([[0.3, 0.7]] * G))
+        if getattr(cfg, "n_phones", 0):
+            self.phone = nn.Linear(cfg.dense, cfg.k_vb * cfg.n_phones)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x: (B, K_A, C) normalised MFCC windows -> (B, K_VB, D_V), or
-        (B, K_VB, D_V + G) with G gate logits after the AAM vector."""
+        (B, K_VB, D_V + G) with G gate logits after the AAM vector; in
+        training mode with ``n_phones``, the phone logits after those (what
+        the core computes never includes them)."""
         L = self.cfg.left
         h1 = torch.cat([self.l1f(x), self.l1b(x, reverse=True)], dim=2)
         h2f = self.l2f(h1[:, :L + 1], return_all=False)
         h2b = self.l2b(h1[:, L:], reverse=True, return_all=False)
         d = torch.relu(self.dense(torch.cat([h2f, h2b], dim=1)))
-        y = self.out(d).view(-1, self.cfg.k_vb, self.cfg.n_aam)
-        if not getattr(self.cfg, "n_gates", 0):
-            return y
-        return torch.cat([y, self.gate(d).view(-1, self.cfg.k_vb, self.cfg.n_gates)], dim=2)
+        k = self.cfg.k_vb
+        parts = [self.out(d).view(-1, k, self.cfg.n_aam)]
+        if getattr(self.cfg, "n_gates", 0):
+            parts.append(self.gate(d).view(-1, k, self.cfg.n_gates))
+        if self.training and getattr(self.cfg, "n_phones", 0):
+            parts.append(self.phone(d).view(-1, k, self.cfg.n_phones))
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=2)
 
     def n_params(self) -> int:
         return sum(p.numel() for p in self.parameters())

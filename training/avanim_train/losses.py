@@ -438,19 +438,52 @@ def split_mouth_spec(spec: str) -> tuple[str, float, float]:
     return base, weights["close"], weights["open"]
 
 
-def split_gate_spec(spec: str) -> tuple[str, float]:
-    """``"co:2,5,9@0.1+close:8+gate:1"`` -> ``("co:2,5,9@0.1+close:8", 1.0)``:
-    the spec without its ``+gate:W`` term and W, the weight of the gate
-    heads' cross-entropy (0 when absent)."""
+def split_term(spec: str, tag: str, word: str) -> tuple[str, float]:
+    """``split_term("co:2,5,9@0.1+close:8+gate:1", "gate", "gate")`` ->
+    ``("co:2,5,9@0.1+close:8", 1.0)``: the spec without its ``+tag:W`` term,
+    and W (0 when absent)."""
     base, *terms = spec.split("+")
     keep, w = [base], 0.0
     for term in terms:
         name, _, value = term.partition(":")
-        if name == "gate":
-            w = _term_weight(spec, "gate", "gate", value)
+        if name == tag:
+            w = _term_weight(spec, word, tag, value)
         else:
             keep.append(term)
     return "+".join(keep), w
+
+
+def split_gate_spec(spec: str) -> tuple[str, float]:
+    """The spec without its ``+gate:W`` term and W, the weight of the gate
+    heads' cross-entropy (0 when absent)."""
+    return split_term(spec, "gate", "gate")
+
+
+def split_phone_spec(spec: str) -> tuple[str, float]:
+    """The spec without its ``+phone:W`` term and W, the weight of the
+    training-only phone classifier's cross-entropy (0 when absent)."""
+    return split_term(spec, "phone", "phone")
+
+
+def head_terms(y: torch.Tensor, p: torch.Tensor, n_aam: int, n_gates: int = 0, n_phones: int = 0):
+    """Split a batch's targets ``y`` (..., n_aam [+ n_gates gate labels]
+    [+ 1 phone index]) and outputs ``p`` (..., n_aam [+ n_gates gate logits]
+    [+ n_phones phone logits, training mode only]) into the AAM parts and the
+    heads' terms: ``(y_aam, p_aam, gate_bce, phone_ce)``. ``gate_bce`` is the
+    binary cross-entropy of the gate logits against their labels, ``phone_ce``
+    the cross-entropy of the phone logits against the phone index; each is
+    None without its head (``phone_ce`` also when ``p`` has no phone logits:
+    the network in eval mode)."""
+    D, G, NP = n_aam, n_gates, n_phones
+    phone_ce = gate_bce = None
+    if NP:
+        if p.shape[-1] == D + G + NP:
+            phone_ce = torch.nn.functional.cross_entropy(p[..., D + G:].reshape(-1, NP),
+                                                         y[..., -1].reshape(-1).long())
+        y, p = y[..., :D + G], p[..., :D + G]
+    if G:
+        gate_bce = torch.nn.functional.binary_cross_entropy_with_logits(p[..., D:], y[..., D:])
+    return y[..., :D], p[..., :D], gate_bce, phone_ce
 
 
 def split_closure_spec(spec: str) -> tuple[str, float]:

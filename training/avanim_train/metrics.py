@@ -39,6 +39,7 @@ __all__ = [
     "vowel_level",
     "closure_hits",
     "rest_hits",
+    "quiet_silences",
     "openness_track",
     "real_voice",
     "real_voice_pooled",
@@ -357,6 +358,43 @@ def rest_hits(times: Any, mouth_open: Any, segments: SegmentsS, level: float | N
     return out
 
 
+#: dB below the utterance's speech that an aligned silence must lie to be
+#: counted as a quiet pause (quiet_silences).
+QUIET_DB = 10.0
+
+
+def quiet_silences(x: Any, sample_rate: int, segments: SegmentsS, below_db: float = QUIET_DB,
+                   hop_s: float = 0.01) -> list[bool]:
+    """For each silence :func:`rest_hits` counts (in its order): is the clean
+    recording quiet there? The median level (dB of the 10 ms RMS) over the
+    same interior [start + 50 ms, end - 50 ms] must be at least ``below_db``
+    below the median level of the speech segments. A forced aligner also
+    writes SIL over hesitations, repeats and other sounds outside the
+    transcript; there the speaker's mouth moves, and a silence that is as
+    loud as the speech is no pause to score a face on."""
+    x = np.asarray(x, np.float64).reshape(-1)
+    hop = int(round(hop_s * sample_rate))
+    n = len(x) // hop
+    if n < 1:
+        raise ValueError("the signal is shorter than one hop")
+    rms = np.sqrt(np.mean(x[: n * hop].reshape(n, hop) ** 2, axis=1))
+    db = 20.0 * np.log10(np.maximum(rms, 1e-10))
+    t = (np.arange(n) + 0.5) * hop_s
+
+    def level(lo: float, hi: float) -> float:
+        m = (t >= lo) & (t <= hi)
+        return float(np.median(db[m])) if m.any() else float("nan")
+
+    speech = np.concatenate([db[(t >= s) & (t < e)] for s, e, p in segments if p != SIL] or [np.zeros(0)])
+    ref = float(np.median(speech)) if speech.size else float("nan")
+    out = []
+    for s, e, p in segments:
+        if p == SIL and e - s >= MIN_SILENCE_S - 1e-9:
+            q = level(s + SILENCE_TRIM_S, e - SILENCE_TRIM_S)
+            out.append(bool(np.isfinite(ref) and np.isfinite(q) and q <= ref - below_db))
+    return out
+
+
 def openness_track(segments: SegmentsS, times: Any, smooth_s: float = 0.03) -> np.ndarray:
     """Phone-only openness at ``times``: :data:`PHONE_OPENNESS` on a 5 ms grid,
     smoothed with a Gaussian of standard deviation ``smooth_s`` (coarticulation),
@@ -401,9 +439,12 @@ def real_voice_pooled(results: Iterable[dict[str, Any]]) -> dict[str, float | in
     the group, ``r`` the mean over the utterances, ``level`` the median of
     the utterances' L (how far the mouth opens on vowels, which closure_hit
     and rest_closed are relative to), with the counts. Utterances without an
-    open vowel (L undefined) are left out and counted."""
+    open vowel (L undefined) are left out and counted. Where a result also
+    has ``quiet`` (:func:`quiet_silences`, one bool per rest), ``rest_quiet``
+    is rest_closed over the quiet silences only."""
     clo: list[bool] = []
     rest: list[bool] = []
+    rest_q: list[bool] = []
     rs: list[float] = []
     levels: list[float] = []
     n = skipped = 0
@@ -415,11 +456,16 @@ def real_voice_pooled(results: Iterable[dict[str, Any]]) -> dict[str, float | in
         levels.append(float(res["level"]))
         clo += res["closures"]
         rest += res["rests"]
+        if "quiet" in res:
+            if len(res["quiet"]) != len(res["rests"]):
+                raise ValueError("quiet needs one bool per counted silence")
+            rest_q += [h for h, q in zip(res["rests"], res["quiet"]) if q]
         if np.isfinite(res["r"]):
             rs.append(res["r"])
     nan = float("nan")
     return {"closure_hit": float(np.mean(clo)) if clo else nan, "n_bilabial": len(clo),
             "rest_closed": float(np.mean(rest)) if rest else nan, "n_silence": len(rest),
+            "rest_quiet": float(np.mean(rest_q)) if rest_q else nan, "n_quiet": len(rest_q),
             "r": float(np.mean(rs)) if rs else nan, "level": float(np.median(levels)) if levels else nan,
             "n_utterances": n, "n_no_vowel": skipped}
 

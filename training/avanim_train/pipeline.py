@@ -63,6 +63,10 @@ class PipelineConfig:
     #: (realeval.babble_bank(training=True)) to the training babble: real
     #: talkers rather than mostly TTS voices behind the foreground speech.
     babble_libri: bool = True
+    #: The gate heads' pause labels: a silence frame is a pause only where the
+    #: clean recording is this many dB below the utterance's speech (0: every
+    #: aligned SIL frame; stage_c.gate_labels).
+    quiet_pause_db: float = 0.0
 
 
 # ------------------------------------------------------------------- the AAM
@@ -449,14 +453,22 @@ def fit(cfg: PipelineConfig, conf: Conf, train_utts: list[Utt], val_utts: list[U
     ``face``). ``+gate:W`` adds the two gate heads (blstm.NetConfig.n_gates:
     lips shut on /p b m/, at rest in a pause), trained with W times their
     binary cross-entropy against stage_c.gate_labels; they pull the output
-    to the prior's closed and rest poses (section GATE, also needs ``face``)."""
+    to the prior's closed and rest poses (section GATE, also needs ``face``).
+    ``+phone:W`` adds a phone classifier on the same dense layer
+    (blstm.NetConfig.n_phones), trained with W times its cross-entropy
+    against the aligned phones: it teaches the shared layers where the lips
+    are (place of articulation), is never exported, and costs the core nothing."""
     from dataclasses import replace as _replace
 
-    from .losses import split_gate_spec
+    from .align import PHONES as _PHONES
+    from .losses import split_gate_spec, split_phone_spec
 
     tc = tc or cfg.train
     loss_spec_full = loss_spec
     loss_spec, lam_gate = split_gate_spec(loss_spec)
+    loss_spec, lam_phone = split_phone_spec(loss_spec)
+    if lam_phone > 0:
+        tc = _replace(tc, n_phones=len(_PHONES))
     if lam_gate > 0:
         if face is None:
             raise ValueError(f"{loss_spec_full!r}: the gate heads need the face model")
@@ -467,14 +479,16 @@ def fit(cfg: PipelineConfig, conf: Conf, train_utts: list[Utt], val_utts: list[U
     allt = np.concatenate([u.targets for u in train_utts])
     t_mean, t_std = allt.mean(0), allt.std(0) + 1e-6
     G = tc.n_gates
-    tr = Windows(train_utts, conf, mean, inv_std, t_mean, t_std, gates=G > 0)
-    va = Windows(val_utts, conf, mean, inv_std, t_mean, t_std, gates=G > 0) if val_utts else None
+    NP = tc.n_phones
+    kw = dict(gates=G > 0, phones=NP > 0, quiet_db=cfg.quiet_pause_db)
+    tr = Windows(train_utts, conf, mean, inv_std, t_mean, t_std, **kw)
+    va = Windows(val_utts, conf, mean, inv_std, t_mean, t_std, **kw) if val_utts else None
     # Targets are z-scored, so the training-set mean mu of eq. 5 is 0. The
     # paper's AAM closes the mouth on +a(1) (its L^C weights the a >= mu side
     # as closures); ours is oriented so that +a opens it (aam_report.json), so
     # the losses see -a. MSE and L^CO are unchanged by the sign (eq. 7 is
     # symmetric under a -> -a); L^C then weights closures, as eq. 8 intends.
-    from .losses import MouthOpening, closure_loss, opening_loss, split_mouth_spec
+    from .losses import MouthOpening, closure_loss, head_terms, opening_loss, split_mouth_spec
 
     base_spec, lam, lam_open = split_mouth_spec(loss_spec)
     perceptual = PerceptualLoss.from_spec(base_spec, torch.zeros(conf.n_aam))
@@ -488,12 +502,12 @@ def fit(cfg: PipelineConfig, conf: Conf, train_utts: list[Utt], val_utts: list[U
     D = conf.n_aam
 
     def loss_fn(y: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-        if G:
-            yg, pg = y[..., D:], p[..., D:]
-            y, p = y[..., :D], p[..., :D]
+        y, p, gate_term, phone_term = head_terms(y, p, D, G, NP)
         loss = perceptual(-y, -p)
-        if G:
-            loss = loss + lam_gate * torch.nn.functional.binary_cross_entropy_with_logits(pg, yg)
+        if gate_term is not None:
+            loss = loss + lam_gate * gate_term
+        if phone_term is not None:
+            loss = loss + lam_phone * phone_term
         if mouth is not None:
             my, mp = mouth(y), mouth(p)
             if lam > 0:
@@ -692,6 +706,7 @@ def run_default(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
         "dense": cfg.train.dense, "mouth_coeffs_0based": face.mouth_coeffs,
         "articulatory_prior": cfg.prior, "tts_keep": cfg.tts_keep, "speed_perturb": cfg.speed_perturb,
         "babble_libri": cfg.babble_libri, "augment_copies": cfg.augment_copies,
+        "quiet_pause_db": cfg.quiet_pause_db,
         "train_utterances_by_source": {src: sum(u.source == src and u.condition == "clean" for u in sets["train"])
                                        for src in sorted({u.source for u in sets["train"]})},
         "created": time.strftime("%Y-%m-%d"),
@@ -778,8 +793,9 @@ def smoke(out_dir: Path) -> dict:
                         phones=_phones_at_times(segs, times)))
     tc = TrainConfig(hidden1=8, hidden2=8, dense=16, epochs=4, batch=64, lr=5e-3,
                      windows_per_epoch=1024)
-    # with the gate heads: the C core must apply them as stage_c.predict does
-    model = fit(cfg, conf, utts[:8], utts[8:], "co:2@0.5+gate:1", tc, face=face)
+    # with the gate heads (the C core must apply them as stage_c.predict does)
+    # and the training-only phone classifier (never exported)
+    model = fit(cfg, conf, utts[:8], utts[8:], "co:2@0.5+gate:1+phone:1", tc, face=face)
     f32 = to_avm(model.net, conf, model.norm_mean, model.norm_inv_std, face.avm_aam(),
                  model.t_mean, model.t_std, meta={"kind": "smoke"})
     i8 = to_avm(model.net, conf, model.norm_mean, model.norm_inv_std, face.avm_aam(),
@@ -826,6 +842,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--babble-libri", action=argparse.BooleanOptionalAction, default=None,
                     help="train with the librispeech-sample readers outside the evaluation's babble as babble too "
                          "(default: on, as the shipped default)")
+    ap.add_argument("--quiet-pause-db", type=float, default=None, metavar="DB",
+                    help="gate pause labels only where the clean audio is DB below the speech (0: off)")
     ap.add_argument("--augment-copies", type=int, default=None, metavar="N",
                     help="augmented copies of each training utterance (default: PipelineConfig's 2)")
     args = ap.parse_args(argv)
@@ -859,6 +877,10 @@ def main(argv: list[str] | None = None) -> int:
         if not 0 <= args.augment_copies <= 8:
             ap.error("--augment-copies must be from 0 to 8")
         cfg = replace(cfg, augment_copies=args.augment_copies)
+    if args.quiet_pause_db is not None:
+        if not 0 <= args.quiet_pause_db <= 60:
+            ap.error("--quiet-pause-db must be from 0 to 60")
+        cfg = replace(cfg, quiet_pause_db=args.quiet_pause_db)
     t0 = time.time()
     face = load_face()
     if args.step in ("stage-a", "default", "all"):

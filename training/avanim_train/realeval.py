@@ -234,14 +234,23 @@ def score(utts: list[EvalUtt], run_audio=None, run_phones=None, bank=None, desc:
     from tqdm import tqdm
 
     per: list[tuple[EvalUtt, dict]] = []
+    quiet: dict[str, list[bool]] = {}  # per utterance id, from the clean recording
     for u in tqdm(utts, desc=desc, mininterval=5.0, file=sys.stderr, leave=False):
+        segs = metrics.segments_seconds(u.segments)
         if run_phones is not None:
             if u.condition != "clean":
                 continue
             t, v = run_phones(u)
+            x = None
         else:
-            t, v = run_audio(load_signal(u, bank))
-        per.append((u, metrics.real_voice(t, v, metrics.segments_seconds(u.segments))))
+            x = load_signal(u, bank)
+            t, v = run_audio(x)
+        if u.id not in quiet:
+            clean = x if x is not None and u.condition == "clean" else load_signal(
+                EvalUtt(**{**u.__dict__, "condition": "clean", "cache": {}}))
+            quiet[u.id] = metrics.quiet_silences(clean, 16000, segs)
+        res = metrics.real_voice(t, v, segs)
+        per.append((u, {**res, "quiet": quiet[u.id]}))
     return {name: metrics.real_voice_pooled(r for u, r in per if pred(u)) for name, pred in GROUPS}
 
 
@@ -251,14 +260,15 @@ def _fmt(v: float) -> str:
 
 def report(results: dict[str, dict[str, dict]]) -> str:
     lines = [f"{'system':<24} {'group':<14} {'closure':>7} {'rest':>6} {'r':>6} {'L':>5} {'n_bil':>6} "
-             f"{'n_sil':>6} {'utts':>5}"]
+             f"{'n_sil':>6} {'utts':>5} {'rest_q':>6} {'n_q':>5}"]
     for system, groups in results.items():
         for g, m in groups.items():
             if m["n_utterances"] == 0:
                 continue
             lines.append(f"{system:<24} {g:<14} {_fmt(m['closure_hit']):>7} {_fmt(m['rest_closed']):>6} "
                          f"{_fmt(m['r']):>6} {_fmt(m.get('level', float('nan'))):>5} {m['n_bilabial']:>6} "
-                         f"{m['n_silence']:>6} {m['n_utterances']:>5}")
+                         f"{m['n_silence']:>6} {m['n_utterances']:>5} "
+                         f"{_fmt(m.get('rest_quiet', float('nan'))):>6} {m.get('n_quiet', 0):>5}")
     return "\n".join(lines)
 
 

@@ -54,6 +54,7 @@ class TrainConfig:
     seed: int = 0
     threads: int = 1
     n_gates: int = 0              # gate heads (blstm.NetConfig.n_gates)
+    n_phones: int = 0             # training-only phone classifier (blstm.NetConfig.n_phones)
     extra: dict = field(default_factory=dict)
 
 
@@ -71,19 +72,42 @@ def cepstra_for(conf: Conf, signal: np.ndarray) -> np.ndarray:
     return reference.mfcc(x, conf).astype(np.float32)
 
 
-def gate_labels(phones: np.ndarray, frame_s: float, min_pause_s: float = 0.15) -> np.ndarray:
+def frame_levels_db(raw_ceps: np.ndarray, n_out: int, stride: int) -> np.ndarray:
+    """(n_out,) level of each output frame in dB (up to a constant): the mean
+    log mel energy of the MFCC frame the frame's window is centred on. With
+    the orthonormal DCT (reference.dct_matrix) that is c0 / sqrt(n_mels);
+    our models have n_ceps = n_mels, so n_mels is the cepstrum count."""
+    c = np.asarray(raw_ceps, np.float64)
+    c0 = c[np.minimum(np.arange(n_out) * stride, len(c) - 1), 0]
+    return 10.0 / np.log(10.0) * c0 / np.sqrt(c.shape[1])
+
+
+def gate_labels(phones: np.ndarray, frame_s: float, min_pause_s: float = 0.15,
+                level_db: np.ndarray | None = None, quiet_db: float = 0.0) -> np.ndarray:
     """(n_out, 2) targets of the gate heads from the phone at each output
     frame: 1 where the lips are shut on /p b m/ (gate 0), 1 inside a pause of
     at least ``min_pause_s`` (gate 1; the prior's own minimum, so the heads
-    learn where stage B pulls the targets to s1's closed and rest poses)."""
+    learn where stage B pulls the targets to s1's closed and rest poses).
+
+    With ``quiet_db`` > 0 and the frames' ``level_db`` (of the clean
+    recording), a silence frame counts as a pause only where it is at least
+    ``quiet_db`` below the median level of the utterance's speech frames:
+    the forced aligner also writes SIL over hesitations and other sounds
+    outside the transcript, where the speaker's mouth moves."""
     from .align import PHONE_INDEX, SIL
     from .metrics import true_runs
 
     ph = np.asarray(phones)
     out = np.zeros((len(ph), 2), np.float32)
     out[:, 0] = np.isin(ph, [PHONE_INDEX[p] for p in ("P", "B", "M")])
+    sil = ph == PHONE_INDEX[SIL]
+    if quiet_db > 0:
+        if level_db is None or len(level_db) != len(ph):
+            raise ValueError("quiet_db needs one level per frame")
+        if (~sil).any():
+            sil &= np.asarray(level_db) <= np.median(np.asarray(level_db)[~sil]) - quiet_db
     need = max(1, int(np.ceil(min_pause_s / frame_s - 1e-9)))
-    for lo, hi in true_runs(ph == PHONE_INDEX[SIL]):
+    for lo, hi in true_runs(sil):
         if hi - lo >= need:
             out[lo:hi, 1] = 1.0
     return out
@@ -107,11 +131,15 @@ class Windows:
 
     def __init__(self, utts: list[Utt], conf: Conf, mean: np.ndarray, inv_std: np.ndarray,
                  t_mean: np.ndarray, t_std: np.ndarray, extend: bool = False,
-                 gates: bool = False) -> None:
+                 gates: bool = False, phones: bool = False, quiet_db: float = 0.0) -> None:
         L, K, s, half = conf.left, conf.window, conf.stride, conf.k_vb // 2
         silence = ((reference.silence_cepstra(conf) - mean) * inv_std).astype(np.float32)
         lead = L + half * s  # silence rows before MFCC frame 0
         ext = half if extend else 0
+        # the pause labels' levels come from the clean recording (augmented
+        # copies share its id): babble or noise must not undo a pause
+        clean_levels = {u.id: frame_levels_db(u.raw_ceps, len(u.targets), s)
+                        for u in utts if gates and quiet_db > 0 and u.condition == "clean"}
         feats, targets, starts, tidx = [], [], [], []
         f_off = t_off = 0
         for u in utts:
@@ -125,7 +153,17 @@ class Windows:
             z_t = ((u.targets - t_mean) / t_std).astype(np.float32)
             if gates:  # the gate heads' labels after the D targets
                 frame_s = conf.stride * conf.hop / conf.sample_rate
-                z_t = np.concatenate([z_t, gate_labels(u.phones, frame_s)], axis=1)
+                lev = None
+                if quiet_db > 0:
+                    lev = clean_levels.get(u.id)
+                    if lev is None:
+                        lev = frame_levels_db(u.raw_ceps, n_out, s)
+                    elif len(lev) != n_out:  # a speed-perturbed copy: the same time axis, stretched
+                        lev = np.interp(np.linspace(0, len(lev) - 1, n_out), np.arange(len(lev)), lev)
+                z_t = np.concatenate([z_t, gate_labels(u.phones, frame_s, level_db=lev, quiet_db=quiet_db)],
+                                     axis=1)
+            if phones:  # then the phone index (align.PHONES) of each frame
+                z_t = np.concatenate([z_t, np.asarray(u.phones, np.float32)[:, None]], axis=1)
             targets.append(z_t)
             n = np.arange(-ext, n_out + ext)
             starts.append(f_off + (n + half) * s)
@@ -198,7 +236,8 @@ def train(cfg: TrainConfig, conf: Conf, train_set: Windows, val_set: Windows | N
     torch.set_num_threads(cfg.threads)
     net_cfg = NetConfig(n_in=conf.n_ceps, hidden1=cfg.hidden1, hidden2=cfg.hidden2,
                         dense=cfg.dense, n_aam=conf.n_aam, window=conf.window,
-                        left=conf.left, k_vb=conf.k_vb, n_gates=cfg.n_gates)
+                        left=conf.left, k_vb=conf.k_vb, n_gates=cfg.n_gates,
+                        n_phones=getattr(cfg, "n_phones", 0))
     net = (net_factory or AudioToAam)(net_cfg)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)
