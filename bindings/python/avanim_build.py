@@ -119,6 +119,7 @@ CDEF = """
 #define AVANIM_FORMAT_VERSION ...
 #define AVANIM_MAX_AAM ...
 #define AVANIM_MAX_LANDMARKS ...
+#define AVANIM_MAX_GATES ...
 
 enum {
     AVANIM_OK, AVANIM_ERR_NULL, AVANIM_ERR_ARG, AVANIM_ERR_SMALL_BUFFER, AVANIM_ERR_ALIGN,
@@ -181,6 +182,8 @@ size_t avanim_animator_max_frames(const avanim_animator *anim, size_t n_samples)
 int avanim_animator_flush(avanim_animator *anim, avanim_frame *frames, size_t max_frames,
                           size_t *n_frames);
 uint32_t avanim_animator_lookahead_samples(const avanim_animator *anim);
+int avanim_animator_set_gate_ramp(avanim_animator *anim, uint32_t gate, float lo, float hi);
+int avanim_animator_get_gate_ramp(const avanim_animator *anim, uint32_t gate, float *lo, float *hi);
 
 typedef struct avanim_mfcc avanim_mfcc;
 size_t avanim_mfcc_get_size(const avanim_model *model);

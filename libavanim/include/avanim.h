@@ -223,6 +223,24 @@ int avanim_animator_flush(avanim_animator *anim, avanim_frame *frames, size_t ma
 /* Latency: samples (at config.sample_rate) an output frame waits for beyond its own time. */
 uint32_t avanim_animator_lookahead_samples(const avanim_animator *anim);
 
+/* The ramp of gate head `gate` (section GATE, docs/inference.md section 5):
+ * w = clip((p - lo) / (hi - lo), 0, 1), how far the frame is pulled to the
+ * gate's pose (the lips shut, the rest pose) at the head's probability p: a
+ * higher lo makes it pull later, a lower hi makes it reach the pose sooner.
+ * init() takes the model's ramps; set() overrides one for this animator
+ * (the model and its blob are untouched), any time after init, for every
+ * frame written after the call: frames already returned keep theirs. The
+ * ramps are configuration, not stream state: reset() keeps the ones set
+ * (init() goes back to the model's).
+ * Refused (and nothing changed) with AVANIM_ERR_NULL for a NULL anim,
+ * AVANIM_ERR_STATE if anim is not initialised, AVANIM_ERR_ARG if
+ * gate >= the model's n_gates (every gate of a model without GATE) or the
+ * ramp breaks the file's own rule, 0 <= lo < hi <= 1 (so NaN and infinities
+ * too). get() writes the ramp in force to *lo and *hi (both required:
+ * AVANIM_ERR_NULL), with the same rules, and writes nothing on error. */
+int avanim_animator_set_gate_ramp(avanim_animator *anim, uint32_t gate, float lo, float hi);
+int avanim_animator_get_gate_ramp(const avanim_animator *anim, uint32_t gate, float *lo, float *hi);
+
 /* -------------------------------------------------------------- front end */
 
 /* The animator's front end on its own: model-rate PCM in, the normalised

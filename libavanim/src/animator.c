@@ -50,6 +50,10 @@ struct avanim_animator {
     int64_t next_window;         /* next window index w to run */
     uint64_t next_out;           /* next output frame index */
     uint64_t n_target;           /* while flushing: frames to emit in all */
+    /* The gate ramps in force (docs/inference.md section 5): the model's at
+     * init, then what avanim_animator_set_gate_ramp() sets. Configuration,
+     * like the schedule: reset() keeps them. */
+    float gate_lo[AVANIM_MAX_GATES], gate_hi[AVANIM_MAX_GATES];
 };
 
 /* ------------------------------------------------------------- layout */
@@ -335,7 +339,7 @@ static int accumulate(avanim_animator *a, int64_t w, unsigned char *out)
     for (uint32_t j = 0; j < D; j++)
         f->aam[j] = slot[j] * inv;
     if (G)
-        av_gates_apply(m, slot + D, inv, f->aam);
+        av_gates_apply(m, a->gate_lo, a->gate_hi, slot + D, inv, f->aam);
     memset(slot, 0, DG * sizeof *slot);
     av_aam_synthesize(m, f->aam, f->landmarks, f->controls);
     a->next_out = (uint64_t)done + 1u;
@@ -480,6 +484,10 @@ int avanim_animator_init(void *mem, size_t size, const avanim_model *model,
     a->input_rate = cfg.sample_rate ? cfg.sample_rate : sr;
     a->decimate = a->input_rate == 3u * sr;
     a->schedule = cfg.schedule;
+    for (uint32_t g = 0; g < model->n_gates; g++) {
+        a->gate_lo[g] = model->gate_lo[g];
+        a->gate_hi[g] = model->gate_hi[g];
+    }
     int err = av_mfcc_init((av_mfcc *)(void *)((unsigned char *)a + L.mfcc), &model->mfcc);
     if (err)
         return err;
@@ -495,6 +503,39 @@ int avanim_animator_reset(avanim_animator *a)
     if (a->magic != ANIM_MAGIC)
         return AVANIM_ERR_STATE;
     clear_state(a);
+    return AVANIM_OK;
+}
+
+/* The rule the parser holds the file's ramps to (model.c, parse_gate):
+ * 0 <= lo < hi <= 1, which no NaN or infinity meets. */
+static int ramp_valid(float lo, float hi)
+{
+    return isfinite(lo) && isfinite(hi) && lo >= 0.0f && lo < hi && hi <= 1.0f;
+}
+
+int avanim_animator_set_gate_ramp(avanim_animator *a, uint32_t gate, float lo, float hi)
+{
+    if (!a)
+        return AVANIM_ERR_NULL;
+    if (a->magic != ANIM_MAGIC)
+        return AVANIM_ERR_STATE;
+    if (gate >= a->model->n_gates || !ramp_valid(lo, hi))
+        return AVANIM_ERR_ARG;
+    a->gate_lo[gate] = lo;
+    a->gate_hi[gate] = hi;
+    return AVANIM_OK;
+}
+
+int avanim_animator_get_gate_ramp(const avanim_animator *a, uint32_t gate, float *lo, float *hi)
+{
+    if (!a || !lo || !hi)
+        return AVANIM_ERR_NULL;
+    if (a->magic != ANIM_MAGIC)
+        return AVANIM_ERR_STATE;
+    if (gate >= a->model->n_gates)
+        return AVANIM_ERR_ARG;
+    *lo = a->gate_lo[gate];
+    *hi = a->gate_hi[gate];
     return AVANIM_OK;
 }
 

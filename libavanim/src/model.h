@@ -93,9 +93,12 @@ void av_dense_run(const av_dense *d, const void *x, float *y, int32_t *scratch);
 /* Section GATE on one output frame (docs/inference.md section 5): sums
  * holds the n_gates logit sums of its K_VB windows, inv = 1 / K_VB. Gate g,
  * in order: p = sigmoid(sums[g] * inv) (the network's own sigmoid: the
- * table for int8, exp_gate for f32), w = clip((p - lo) / (hi - lo), 0, 1),
- * aam[j] += w * (pose[j] - aam[j]). */
-void av_gates_apply(const struct avanim_model *m, const float *sums, float inv, float *aam);
+ * table for int8, exp_gate for f32), w = clip((p - lo[g]) / (hi[g] - lo[g]),
+ * 0, 1), aam[j] += w * (pose[j] - aam[j]). lo and hi (n_gates each) are the
+ * ramps in force: the animator's copy, the file's unless
+ * avanim_animator_set_gate_ramp() changed them. */
+void av_gates_apply(const struct avanim_model *m, const float *lo, const float *hi,
+                    const float *sums, float inv, float *aam);
 
 /* mfcc.c: c = (c - NORM mean) * NORM inv_std in place, n_ceps values: the one
  * normalisation of the animator and of the avanim_mfcc_* front end. */

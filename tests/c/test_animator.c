@@ -739,6 +739,230 @@ static void test_gate_invariants(void)
     CHECK_EQ_INT(avanim_animator_init(anim_mem.b, gated_need, model(), NULL), AVANIM_OK);
 }
 
+/* ------------------------------------------- avanim_animator_*_gate_ramp */
+
+/* Init an animator (streaming) on the model loaded last. */
+static void init_anim(void)
+{
+    const size_t need = avanim_animator_get_size_config(model(), NULL);
+    CHECK(need > 0 && need <= sizeof anim_mem.b);
+    CHECK_EQ_INT(avanim_animator_init(anim_mem.b, need, model(), NULL), AVANIM_OK);
+}
+
+/* The ramp in force of gate g is (lo, hi), bit for bit. */
+static int ramp_is(const avanim_animator *a, uint32_t g, float lo, float hi)
+{
+    float l = -1.0f, h = -1.0f;
+    if (avanim_animator_get_gate_ramp(a, g, &l, &h) != AVANIM_OK)
+        return 0;
+    return memcmp(&l, &lo, sizeof l) == 0 && memcmp(&h, &hi, sizeof h) == 0;
+}
+
+/* The errors of set/get and that a refused call changes nothing. */
+static void test_gate_ramp_errors(uint32_t dtype)
+{
+    tb_spec s = gate_spec(dtype, 2);
+    s.gate_lo = 0.25f;
+    s.gate_hi = 0.75f;
+    CHECK_EQ_INT(load(&s), AVANIM_OK);
+    float lo = 0.0f, hi = 0.0f;
+
+    /* never initialised */
+    memset(anim_mem.b, 0, sizeof anim_mem.b);
+    CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), 0, 0.3f, 0.7f), AVANIM_ERR_STATE);
+    CHECK_EQ_INT(avanim_animator_get_gate_ramp(anim(), 0, &lo, &hi), AVANIM_ERR_STATE);
+    CHECK_EQ_INT(avanim_animator_set_gate_ramp(NULL, 0, 0.3f, 0.7f), AVANIM_ERR_NULL);
+    CHECK_EQ_INT(avanim_animator_get_gate_ramp(NULL, 0, &lo, &hi), AVANIM_ERR_NULL);
+
+    init_anim();
+    CHECK(ramp_is(anim(), 0, 0.25f, 0.75f));
+    CHECK(ramp_is(anim(), 1, 0.25f, 0.75f));
+    CHECK_EQ_INT(avanim_animator_get_gate_ramp(anim(), 0, NULL, &hi), AVANIM_ERR_NULL);
+    CHECK_EQ_INT(avanim_animator_get_gate_ramp(anim(), 0, &lo, NULL), AVANIM_ERR_NULL);
+    /* get writes nothing on error */
+    lo = hi = 5.0f;
+    CHECK_EQ_INT(avanim_animator_get_gate_ramp(anim(), 2, &lo, &hi), AVANIM_ERR_ARG);
+    CHECK(lo == 5.0f && hi == 5.0f);
+    CHECK_EQ_INT(avanim_animator_get_gate_ramp(anim(), UINT32_MAX, &lo, &hi), AVANIM_ERR_ARG);
+
+    /* get returns what set stored, each gate its own */
+    CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), 1, 0.123456789f, 0.87654321f), AVANIM_OK);
+    CHECK(ramp_is(anim(), 1, 0.123456789f, 0.87654321f));
+    CHECK(ramp_is(anim(), 0, 0.25f, 0.75f));
+
+    /* refusals: each leaves both ramps as they were */
+    const float inf = INFINITY, nan = NAN;
+    const float bad[][2] = {
+        {nan, 0.7f}, {0.3f, nan}, {nan, nan}, {-inf, 0.7f}, {0.3f, inf}, {-inf, inf},
+        {-0.1f, 0.7f}, {-0x1p-149f, 0.7f}, {0.3f, 1.0000001f}, {0.3f, 2.0f},
+        {0.5f, 0.5f}, {0.7f, 0.3f}, {1.0f, 1.0f}, {0.0f, 0.0f}, {inf, inf},
+    };
+    for (size_t k = 0; k < sizeof bad / sizeof bad[0]; k++) {
+        CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), 1, bad[k][0], bad[k][1]), AVANIM_ERR_ARG);
+        CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), 0, bad[k][0], bad[k][1]), AVANIM_ERR_ARG);
+    }
+    CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), 2, 0.3f, 0.7f), AVANIM_ERR_ARG);
+    CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), UINT32_MAX, 0.3f, 0.7f), AVANIM_ERR_ARG);
+    CHECK(ramp_is(anim(), 1, 0.123456789f, 0.87654321f));
+    CHECK(ramp_is(anim(), 0, 0.25f, 0.75f));
+
+    /* the edges the file's rule allows */
+    CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), 0, 0.0f, 1.0f), AVANIM_OK);
+    CHECK(ramp_is(anim(), 0, 0.0f, 1.0f));
+    CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), 0, 0.5f, nextafterf(0.5f, 1.0f)), AVANIM_OK);
+    CHECK(ramp_is(anim(), 0, 0.5f, nextafterf(0.5f, 1.0f)));
+    CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), 0, nextafterf(1.0f, 0.0f), 1.0f), AVANIM_OK);
+
+    /* reset keeps the ramps, a copy of the state carries them, init goes
+     * back to the model's; a flushed animator still takes them */
+    CHECK_EQ_INT(avanim_animator_reset(anim()), AVANIM_OK);
+    CHECK(ramp_is(anim(), 0, nextafterf(1.0f, 0.0f), 1.0f));
+    CHECK(ramp_is(anim(), 1, 0.123456789f, 0.87654321f));
+    const size_t need = avanim_animator_get_size_config(model(), NULL);
+    memcpy(anim_mem2.b, anim_mem.b, need);
+    CHECK(ramp_is((const avanim_animator *)(const void *)anim_mem2.b, 1, 0.123456789f, 0.87654321f));
+    size_t got;
+    CHECK_EQ_INT(avanim_animator_flush(anim(), fa, MAXF, &got), AVANIM_OK);
+    CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), 1, 0.4f, 0.6f), AVANIM_OK);
+    CHECK(ramp_is(anim(), 1, 0.4f, 0.6f));
+    init_anim();
+    CHECK(ramp_is(anim(), 0, 0.25f, 0.75f));
+    CHECK(ramp_is(anim(), 1, 0.25f, 0.75f));
+
+    /* a model without GATE: no gate to set or get */
+    s.gates = 0;
+    CHECK_EQ_INT(load(&s), AVANIM_OK);
+    init_anim();
+    CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), 0, 0.3f, 0.7f), AVANIM_ERR_ARG);
+    CHECK_EQ_INT(avanim_animator_get_gate_ramp(anim(), 0, &lo, &hi), AVANIM_ERR_ARG);
+}
+
+/* What a set ramp does to the frames, against files written with that ramp
+ * and against the gate equation itself:
+ * (1) a file whose ramps are A (0.2 .. 0.8 and 0.45 .. 0.6), and the same
+ *     model written with 0.3 .. 0.7 but run with A set: the same bits; and
+ *     setting a file's own ramps changes nothing;
+ * (2) a ramp set mid-stream holds for every frame written after the call,
+ *     and the frames before it keep the old ramp;
+ * (3) lo = 0.999999, hi = 1 (above every probability the random heads
+ *     reach; above the int8 table's largest, 1 - 2^-17): the frames of the
+ *     same model without GATE;
+ * (4) one head whose logit is exactly +1 (W = 0, bias 1): the file's ramp
+ *     0.8 .. 0.9 never pulls; set to 0 .. 1e-6 it pulls every frame fully
+ *     to its pose; set to 0.5 .. 0.9 it pulls by (sigmoid(1) - 0.5) / 0.4. */
+static void test_gate_ramp_frames(uint32_t dtype)
+{
+    static avanim_frame ref[MAXF], plain[MAXF];
+    make_signal(sig, NSIG, SR);
+    const float A[2][2] = {{0.2f, 0.8f}, {0.45f, 0.6f}};
+
+    /* (1) */
+    tb_spec s = gate_spec(dtype, 2);
+    s.gate_lo = A[0][0];
+    s.gate_hi = A[0][1];
+    tb_build(&blob, &s);
+    tb_f32(&blob, blob.gate_lo_at + 4u, A[1][0]);
+    tb_f32(&blob, blob.gate_hi_at + 4u, A[1][1]);
+    tb_fix_crc(&blob);
+    CHECK_EQ_INT(avanim_model_init(model(), sizeof model_mem.b, blob.buf, blob.size), AVANIM_OK);
+    init_anim();
+    CHECK(ramp_is(anim(), 1, A[1][0], A[1][1]));
+    const size_t n = run(anim(), sig, NSIG, 1000, MAXF, ref);
+    CHECK(n > 50);
+    for (uint32_t g = 0; g < 2; g++) /* the file's own ramps */
+        CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), g, blob_f32(blob.gate_lo_at, g),
+                                                   blob_f32(blob.gate_hi_at, g)),
+                     AVANIM_OK);
+    CHECK_EQ_INT(run(anim(), sig, NSIG, 1000, MAXF, fa), n);
+    CHECK(frames_equal(fa, ref, n));
+
+    s.gate_lo = 0.3f;
+    s.gate_hi = 0.7f;
+    CHECK_EQ_INT(run_spec(&s, AVANIM_SCHEDULE_STREAMING, fb), n);
+    CHECK(aam_diff(fb, ref, n, s.n_aam) > 1e-3); /* the ramps matter */
+    for (uint32_t g = 0; g < 2; g++)
+        CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), g, A[g][0], A[g][1]), AVANIM_OK);
+    CHECK_EQ_INT(run(anim(), sig, NSIG, 1000, MAXF, fa), n); /* run() resets: the ramps stay */
+    CHECK(frames_equal(fa, ref, n));
+    /* the exact schedule too */
+    static avanim_frame ref_exact[MAXF];
+    s.gate_lo = A[0][0];
+    s.gate_hi = A[0][1];
+    CHECK_EQ_INT(run_spec(&s, AVANIM_SCHEDULE_EXACT, ref_exact), n);
+    s.gate_lo = 0.3f;
+    s.gate_hi = 0.7f;
+    CHECK_EQ_INT(run_spec(&s, AVANIM_SCHEDULE_EXACT, fa), n);
+    CHECK(!frames_equal(fa, ref_exact, n));
+    CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), 0, A[0][0], A[0][1]), AVANIM_OK);
+    CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), 1, A[0][0], A[0][1]), AVANIM_OK);
+    CHECK_EQ_INT(run(anim(), sig, NSIG, 1000, MAXF, fa), n);
+    CHECK(frames_equal(fa, ref_exact, n));
+
+    /* (2) on the 0.3 .. 0.7 file (fb), switching to A after half the signal */
+    CHECK_EQ_INT(run_spec(&s, AVANIM_SCHEDULE_STREAMING, fb), n);
+    CHECK_EQ_INT(avanim_animator_reset(anim()), AVANIM_OK);
+    size_t used, g1, g2, g3;
+    CHECK_EQ_INT(avanim_animator_process_f32(anim(), sig, NSIG / 2, &used, fa, MAXF, &g1),
+                 AVANIM_OK);
+    CHECK(g1 > 10 && g1 < n - 10);
+    for (uint32_t g = 0; g < 2; g++)
+        CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), g, A[g][0], A[g][1]), AVANIM_OK);
+    CHECK_EQ_INT(avanim_animator_process_f32(anim(), sig + NSIG / 2, NSIG - NSIG / 2, &used,
+                                             fa + g1, MAXF, &g2),
+                 AVANIM_OK);
+    CHECK_EQ_INT(avanim_animator_flush(anim(), fa + g1 + g2, MAXF, &g3), AVANIM_OK);
+    CHECK_EQ_INT(g1 + g2 + g3, n);
+    CHECK(frames_equal(fa, fb, g1));
+    CHECK(frames_equal(fa + g1, ref + g1, n - g1));
+
+    /* (3) */
+    s.gates = 0;
+    CHECK_EQ_INT(run_spec(&s, AVANIM_SCHEDULE_STREAMING, plain), n);
+    s.gates = 2;
+    CHECK_EQ_INT(run_spec(&s, AVANIM_SCHEDULE_STREAMING, fa), n);
+    CHECK(aam_diff(fa, plain, n, s.n_aam) > 1e-3); /* the file's ramps pull */
+    for (uint32_t g = 0; g < 2; g++)
+        CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), g, 0.999999f, 1.0f), AVANIM_OK);
+    CHECK_EQ_INT(run(anim(), sig, NSIG, 1000, MAXF, fa), n);
+    CHECK(frames_equal(fa, plain, n));
+
+    /* (4) */
+    tb_spec one = gate_spec(dtype, 1);
+    one.gate_zero_weights = 1;
+    one.gate_bias_mode = 2;
+    one.gate_bias = 1.0f;
+    one.gate_lo = 0.8f;
+    one.gate_hi = 0.9f;
+    CHECK_EQ_INT(run_spec(&one, AVANIM_SCHEDULE_STREAMING, fa), n);
+    CHECK(frames_equal(fa, plain, n));
+    float pose[64];
+    for (uint32_t j = 0; j < one.n_aam; j++)
+        pose[j] = blob_f32(blob.gate_pose_at, j);
+    CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), 0, 0.0f, 1e-6f), AVANIM_OK);
+    CHECK_EQ_INT(run(anim(), sig, NSIG, 1000, MAXF, fa), n);
+    check_all_pose(&one, fa, n, pose);
+    CHECK(aam_diff(plain, fa, n, one.n_aam) > 0.1);
+    CHECK_EQ_INT(avanim_animator_set_gate_ramp(anim(), 0, 0.5f, 0.9f), AVANIM_OK);
+    CHECK_EQ_INT(run(anim(), sig, NSIG, 1000, MAXF, fa), n);
+    const double w = (1.0 / (1.0 + exp(-1.0)) - 0.5) / 0.4;
+    const double tol = dtype ? 3e-4 : 1e-5; /* the int8 table is within 2^-17 of the sigmoid */
+    int ok = 1;
+    for (size_t k = 0; k < n; k++)
+        for (uint32_t j = 0; j < one.n_aam; j++) {
+            const double a = plain[k].aam[j], want = a + w * (pose[j] - a);
+            ok &= fabs(fa[k].aam[j] - want) <= tol * (1.0 + fabs(want));
+        }
+    CHECK(ok);
+}
+
+static void test_gate_ramp(void)
+{
+    for (uint32_t dtype = 0; dtype < 3; dtype++) {
+        test_gate_ramp_errors(dtype);
+        test_gate_ramp_frames(dtype);
+    }
+}
+
 int main(void)
 {
     test_errors();
@@ -757,5 +981,6 @@ int main(void)
     test_gate_rows();
     test_gate_sigmoid();
     test_gate_invariants();
+    test_gate_ramp();
     return ctest_summary("test_animator");
 }

@@ -10,6 +10,8 @@ state and the MFCC front end's state. Nothing here re-implements the core.
 from __future__ import annotations
 
 import json
+import math
+import numbers
 from typing import Any
 
 import numpy as np
@@ -25,7 +27,7 @@ except ImportError as exc:  # pragma: no cover - only without a build
     ) from exc
 
 __all__ = ["ffi", "lib", "check", "strerror", "aligned_empty", "CModel", "CAnimator", "CMfcc",
-           "FRAME_DTYPE", "SCHEDULES"]
+           "FRAME_DTYPE", "SCHEDULES", "ramp_error", "gate_index", "ramp_value"]
 
 ALIGN = int(lib.AVANIM_ALIGN)
 SCHEDULES = {"streaming": lib.AVANIM_SCHEDULE_STREAMING, "exact": lib.AVANIM_SCHEDULE_EXACT}
@@ -40,6 +42,41 @@ def check(code: int, what: str) -> None:
     """Raise :class:`AvanimError` for a negative result code."""
     if code != 0:
         raise AvanimError(int(code), f"{what}: {strerror(code)}")
+
+
+#: The largest finite float32: a value beyond it is passed to the core as
+#: an infinity (which it refuses), not left to an undefined conversion.
+_FLT_MAX = float(np.finfo(np.float32).max)
+
+
+def ramp_error(code: int, what: str, n_gates: int) -> AvanimError:
+    """The AvanimError of a refused gate ramp call: strerror, then what the
+    model allows."""
+    why = (f"this model has {n_gates} gate(s), 0 .. {n_gates - 1}" if n_gates
+           else "this model has no gate heads") + "; a ramp needs 0 <= lo < hi <= 1"
+    return AvanimError(int(code), f"{what}: {strerror(code)} ({why})")
+
+
+def gate_index(gate: object, what: str, n_gates: int) -> int:
+    """``gate`` as an int: TypeError unless an integer (not a bool); a value
+    the core's uint32_t cannot hold is refused as the core refuses a gate
+    out of range (AvanimError, AVANIM_ERR_ARG)."""
+    if isinstance(gate, (bool, np.bool_)) or not isinstance(gate, numbers.Integral):
+        raise TypeError(f"{what}: gate must be an integer, not {gate!r}")
+    g = int(gate)
+    if not 0 <= g < 1 << 32:
+        raise ramp_error(int(lib.AVANIM_ERR_ARG), what, n_gates)
+    return g
+
+
+def ramp_value(name: str, v: object, what: str) -> float:
+    """One end of a ramp as a float: TypeError unless a real number (not a
+    bool); beyond float32's range it becomes an infinity, which the core
+    refuses like any non-finite value."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
+        raise TypeError(f"{what}: {name} must be a real number, not {v!r}")
+    x = float(v)
+    return math.copysign(math.inf, x) if math.isfinite(x) and abs(x) > _FLT_MAX else x
 
 
 def aligned_empty(nbytes: int, align: int = ALIGN) -> np.ndarray:
@@ -140,6 +177,28 @@ class CAnimator:
 
     def reset(self) -> None:
         check(lib.avanim_animator_reset(self.ptr), "reset")
+
+    def set_gate_ramp(self, gate: int, lo: float, hi: float) -> None:
+        """avanim_animator_set_gate_ramp: the ramp of gate head ``gate`` for
+        every frame written after the call (stored as float32; reset keeps it)."""
+        n = int(self.model.info["n_gates"])
+        what = f"set_gate_ramp({gate!r}, {lo!r}, {hi!r})"
+        g = gate_index(gate, what, n)
+        code = lib.avanim_animator_set_gate_ramp(self.ptr, g, ramp_value("lo", lo, what),
+                                                 ramp_value("hi", hi, what))
+        if code:
+            raise ramp_error(code, what, n)
+
+    def gate_ramp(self, gate: int) -> tuple[float, float]:
+        """avanim_animator_get_gate_ramp: (lo, hi) in force for ``gate``."""
+        n = int(self.model.info["n_gates"])
+        what = f"gate_ramp({gate!r})"
+        g = gate_index(gate, what, n)
+        lo, hi = ffi.new("float *"), ffi.new("float *")
+        code = lib.avanim_animator_get_gate_ramp(self.ptr, g, lo, hi)
+        if code:
+            raise ramp_error(code, what, n)
+        return float(lo[0]), float(hi[0])
 
     def process(self, pcm: np.ndarray) -> np.ndarray:
         """Push all of ``pcm`` (1-D float32 or int16, C-contiguous)."""

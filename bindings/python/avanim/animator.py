@@ -14,7 +14,7 @@ from __future__ import annotations
 import numbers
 import os
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -118,7 +118,8 @@ class Animator:
     ``lookahead_ms``: the latency you need; the model's look-ahead is fixed
     by its window, so a smaller value than :attr:`model_lookahead_ms` is
     refused. ``backend``: "c" (the core) or "onnx" (onnxruntime on the float
-    export ``<model>.onnx``, or ``onnx_model=PATH``).
+    export ``<model>.onnx``, or ``onnx_model=PATH``). ``gate_ramps``:
+    ``{gate: (lo, hi)}``, :meth:`set_gate_ramp` for each at construction.
 
     ``process(samples, sample_rate)`` takes any number of samples; the
     first call after construction or :meth:`reset` fixes the input rate
@@ -136,7 +137,8 @@ class Animator:
 
     def __init__(self, model: ModelSource = None, schedule: Schedule | None = None,
                  lookahead_ms: float | None = None, backend: Backend = "c",
-                 onnx_model: str | os.PathLike | None = None):
+                 onnx_model: str | os.PathLike | None = None,
+                 gate_ramps: Mapping[int, tuple[float, float]] | None = None):
         if backend not in ("c", "onnx"):
             raise ValueError(f"backend must be 'c' or 'onnx', not {backend!r}")
         if schedule is None:
@@ -182,6 +184,8 @@ class Animator:
         self._closed = False
         self._lock = threading.RLock()      # held by every call into the engine
         self._stream_owner: int | None = None  # thread iterating stream_file
+        for gate, (lo, hi) in dict(gate_ramps or {}).items():
+            self.set_gate_ramp(gate, lo, hi)
 
     # ------------------------------------------------------------ properties
 
@@ -223,7 +227,12 @@ class Animator:
         self._resampler = None if rate in native else StreamResampler(rate, sr)
         if self.backend == "c":
             if self._engine_rate not in self._c:
-                self._c[self._engine_rate] = CAnimator(self.model.c, self._engine_rate, self.schedule)
+                anim = CAnimator(self.model.c, self._engine_rate, self.schedule)
+                for other in self._c.values():  # the ramps set so far (any one holds them all)
+                    for g in range(int(self.model.c.info["n_gates"])):
+                        anim.set_gate_ramp(g, *other.gate_ramp(g))
+                    break
+                self._c[self._engine_rate] = anim
             else:
                 self._c[self._engine_rate].reset()
         else:
@@ -303,8 +312,57 @@ class Animator:
         self._flushed = True
         return Frames.concatenate(parts, self.n_aam, self.n_landmarks)
 
+    # ------------------------------------------------------------ gate ramps
+
+    def _gate_engines(self) -> list:
+        """Every engine made so far (the C animators by input rate, or the
+        onnxruntime engine), one made at the model's rate if there is none."""
+        if self.backend == "c":
+            if not self._c:
+                self._c[self.sample_rate] = CAnimator(self.model.c, self.sample_rate, self.schedule)
+            return list(self._c.values())
+        if self._onnx is None:
+            from .onnx_backend import OnnxEngine
+
+            self._onnx = OnnxEngine(self.model, self._onnx_path)
+        return [self._onnx]
+
+    def set_gate_ramp(self, gate: int, lo: float, hi: float) -> None:
+        """The ramp of gate head ``gate`` (section GATE, docs/inference.md
+        section 5): the head's probability p pulls the frame towards its pose
+        (the lips shut, the rest pose) by clip((p - lo) / (hi - lo), 0, 1).
+        A higher ``lo`` pulls later, a lower ``hi`` reaches the pose sooner.
+        Holds for every frame returned after the call and is kept by
+        :meth:`reset` (it is configuration, not stream state); stored as
+        float32. The model's own ramps are the default; the model and its
+        file are not changed. Refused with :class:`AvanimError`
+        (``AVANIM_ERR_ARG``) when ``gate`` is not one of the model's heads
+        (every gate of a model without them) or the ramp breaks
+        0 <= lo < hi <= 1 (NaN, infinities); TypeError for a gate that is
+        not an integer or ends that are not numbers. A refused call changes
+        nothing."""
+        with self._lock:
+            self._check_open()
+            engines = self._gate_engines()
+            engines[0].set_gate_ramp(gate, lo, hi)  # a refusal raises here, before any change
+            for e in engines[1:]:
+                e.set_gate_ramp(gate, lo, hi)
+
+    def gate_ramp(self, gate: int) -> tuple[float, float]:
+        """(lo, hi) of gate head ``gate`` in force: the model's, or what
+        :meth:`set_gate_ramp` set (the float32 values, as Python floats)."""
+        with self._lock:
+            self._check_open()
+            return self._gate_engines()[0].gate_ramp(gate)
+
+    @property
+    def n_gates(self) -> int:
+        """Gate heads of the model (section GATE): 0 for none."""
+        return int(self.model.c.info["n_gates"])
+
     def reset(self) -> None:
-        """Forget the stream: the next process() starts a new one (at any rate)."""
+        """Forget the stream: the next process() starts a new one (at any rate).
+        Gate ramps set with :meth:`set_gate_ramp` stay."""
         with self._lock:
             self._check_open()
             self._rate = None

@@ -128,6 +128,29 @@ def _positive_int(what: str, lo: int, hi: int):
     return parse
 
 
+def _gate_ramp(text: str) -> tuple[int, float, float]:
+    """``G:LO,HI`` of --gate-ramp: a gate number and two numbers (the core
+    checks them against the model: Animator.set_gate_ramp)."""
+    try:
+        gate, ramp = text.split(":", 1)
+        lo, hi = ramp.split(",")
+        return int(gate), float(lo), float(hi)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not G:LO,HI (a gate number, then its ramp, 0 <= LO < HI <= 1): {text!r}") from None
+
+
+def _gate_ramps(args: argparse.Namespace) -> dict[int, tuple[float, float]]:
+    """The --gate-ramp options as Animator(gate_ramps=...); a gate named
+    twice is refused."""
+    ramps: dict[int, tuple[float, float]] = {}
+    for gate, lo, hi in args.gate_ramp or ():
+        if gate in ramps:
+            raise ValueError(f"--gate-ramp names gate {gate} twice")
+        ramps[gate] = (lo, hi)
+    return ramps
+
+
 class Status:
     """What ``animate`` says on stderr while it works.
 
@@ -252,7 +275,7 @@ def _animate_batch(args: argparse.Namespace, opts: dict, status: Status) -> int:
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     n_jobs = args.jobs or max(1, cpus)
     anim_kwargs = {"model": args.model, "schedule": args.schedule, "backend": args.backend,
-                   "onnx_model": args.onnx}
+                   "onnx_model": args.onnx, "gate_ramps": _gate_ramps(args)}
     status.start(str(out), len(jobs), "file", "animating")
 
     def progress(done: int, total: int, src: str) -> None:
@@ -307,7 +330,8 @@ def _animate_one(args: argparse.Namespace, opts: dict, status: Status) -> int:
         exports.append((args.format or "csv", "-"))  # no output named: CSV on stdout, as Rhubarb prints TSV
     to_stdout = any(p == "-" for _, p in exports) or any(
         is_special(output_path(p)) and _file_id(p) == _file_id("/dev/stdout") for _, p in wanted)
-    anim = Animator(args.model, schedule=args.schedule, backend=args.backend, onnx_model=args.onnx)
+    anim = Animator(args.model, schedule=args.schedule, backend=args.backend, onnx_model=args.onnx,
+                    gate_ramps=_gate_ramps(args))
     with AudioReader(src) as reader:  # fail early on a bad input, before any output exists
         duration, rate, channels = reader.duration_s, reader.sample_rate, reader.channels
         short = reader.truncation()
@@ -530,6 +554,10 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--backend", choices=("c", "onnx"), default="c",
                    help="c: the C core (default); onnx: the float .onnx export through onnxruntime")
     a.add_argument("--onnx", help="float .onnx export for --backend onnx (default: <model>.onnx)")
+    a.add_argument("--gate-ramp", type=_gate_ramp, action="append", metavar="G:LO,HI",
+                   help="the ramp of gate head G (0: lips shut, 1: at rest in the shipped models) instead of "
+                        "the model's: it pulls from probability LO, fully at HI (0 <= LO < HI <= 1); "
+                        "repeat for each gate")
     a.add_argument("--face", help="appearance model .face.npz (default: <model>.face.npz if present)")
     a.add_argument("--strict", action="store_true",
                    help="a file that ends before its header says (truncated) is an error, not a warning")

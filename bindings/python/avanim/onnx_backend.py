@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._core import CMfcc
+from ._core import CMfcc, gate_index, lib, ramp_error, ramp_value
 from ._optional import optional_import
 from .frames import Frames
 from .model import Model
@@ -274,6 +274,10 @@ class OnnxEngine:
         self.k_vb, self.stride = int(conf["k_vb"]), int(conf["stride"])
         self.n_aam, self.hop = int(conf["n_aam"]), int(conf["hop"])
         self.gates = model.sections.gates
+        self.n_gates = 0 if self.gates is None else len(self.gates[1])
+        # the ramps in force (float32): the file's, then set_gate_ramp's; reset keeps them
+        self._ramp_lo = None if self.gates is None else self.gates[1].astype(np.float32).copy()
+        self._ramp_hi = None if self.gates is None else self.gates[2].astype(np.float32).copy()
         self.sr = int(conf["sample_rate"])
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = 1
@@ -302,6 +306,29 @@ class OnnxEngine:
         self._next_window = -(self.k_vb // 2)
         self._acc: dict[int, np.ndarray] = {}  # output frame -> sum of predictions so far
         self._next_out = 0
+
+    def set_gate_ramp(self, gate: int, lo: float, hi: float) -> None:
+        """The C animator's avanim_animator_set_gate_ramp, here: the ramp of
+        gate head ``gate`` (float32) for every frame emitted after the call,
+        kept by reset; refused with the same AvanimError (AVANIM_ERR_ARG) by
+        the same rule, the file's 0 <= lo < hi <= 1 on the float32 values."""
+        what = f"set_gate_ramp({gate!r}, {lo!r}, {hi!r})"
+        g = gate_index(gate, what, self.n_gates)
+        lo32 = np.float32(ramp_value("lo", lo, what))
+        hi32 = np.float32(ramp_value("hi", hi, what))
+        if not (g < self.n_gates and np.isfinite(lo32) and np.isfinite(hi32)
+                and 0.0 <= lo32 < hi32 <= 1.0):
+            raise ramp_error(int(lib.AVANIM_ERR_ARG), what, self.n_gates)
+        self._ramp_lo[g] = lo32
+        self._ramp_hi[g] = hi32
+
+    def gate_ramp(self, gate: int) -> tuple[float, float]:
+        """(lo, hi) in force for gate head ``gate``."""
+        what = f"gate_ramp({gate!r})"
+        g = gate_index(gate, what, self.n_gates)
+        if g >= self.n_gates:
+            raise ramp_error(int(lib.AVANIM_ERR_ARG), what, self.n_gates)
+        return float(self._ramp_lo[g]), float(self._ramp_hi[g])
 
     def _frame_rows(self, first: int, last: int) -> np.ndarray:
         """Features of MFCC frames first .. last (silence for negative ones)."""
@@ -351,7 +378,8 @@ class OnnxEngine:
             return Frames.empty(self.n_aam, self.model.n_landmarks)
         aam = np.stack(vecs)
         if self.gates is not None:
-            aam = apply_gates(self.gates, aam[:, :self.n_aam], aam[:, self.n_aam:])
+            aam = apply_gates((self.gates[0], self._ramp_lo, self._ramp_hi), aam[:, :self.n_aam],
+                              aam[:, self.n_aam:])
         lm, ctl = synthesize(self.model, aam)
         index = np.asarray(idx, dtype=np.int64)
         time_s = index * (self.stride * self.hop) / self.sr
