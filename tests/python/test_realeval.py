@@ -55,3 +55,14 @@ def test_card_section_replaces_its_block(tmp_path):
     realeval.write_card_section(card, sec2)
     second = card.read_text()
     assert second.count(realeval.CARD_BEGIN) == 1 and "| x.avm |" in second and "| envelope follower |" not in second
+
+
+def test_card_section_quiet_pause_table():
+    """Results with rest_quiet get the quiet-pause table; older ones do not."""
+    plain = _res(0.5)
+    quiet = {g: {**m, "rest_quiet": 0.75, "n_quiet": 3} for g, m in _res(0.5).items()}
+    sec = realeval.card_section({"split": "test", "results": {"old": plain}}, None, None)
+    assert "quiet pauses" not in sec
+    sec = realeval.card_section({"split": "test", "results": {"old": plain, "new": quiet}}, None, None)
+    n = plain["all clean"]["n_silence"]
+    assert f"| new | 0.75 (3 of {n})" in sec and "| old | 0.75" not in sec

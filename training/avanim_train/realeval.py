@@ -342,6 +342,25 @@ def _table_rows(results: dict[str, dict[str, dict]], groups: list[str]) -> list[
     return rows
 
 
+def _quiet_rows(results: dict[str, dict[str, dict]], groups: list[str]) -> list[str]:
+    """rest_closed over the quiet pauses (metrics.quiet_silences) beside the
+    share of the pauses that are quiet, where the results recorded it."""
+    have = {k: v for k, v in results.items() if any("rest_quiet" in m for m in v.values())}
+    if not have:
+        return []
+    rows = ["| system | " + " | ".join(groups) + " |", "|---|" + "---:|" * len(groups)]
+    for system, gs in have.items():
+        cells = []
+        for g in groups:
+            m = gs.get(g)
+            if not m or not m.get("n_silence"):
+                cells.append("-")
+            else:
+                cells.append(f"{_fmt(m['rest_quiet']).strip()} ({m['n_quiet']} of {m['n_silence']})")
+        rows.append(f"| {system} | " + " | ".join(cells) + " |")
+    return rows
+
+
 def card_section(test: dict, ablations: dict | None, figure_rel: str | None) -> str:
     """The card's "Real voices" section from realeval JSON results."""
     groups = [g for g, _ in GROUPS]
@@ -367,6 +386,14 @@ def card_section(test: dict, ablations: dict | None, figure_rel: str | None) -> 
              "audio model would reproduce (`+ prior`: with the articulatory prior of stage B, "
              "`stage_a.ArticulatoryPrior`). Reproduce: `make eval` (the models and the envelope "
              "follower) or, from `training/`, `python -m avanim_train.realeval --ceiling`.", ""]
+    quiet = _quiet_rows(res, groups)
+    if quiet:
+        lines += ["Rest in the quiet pauses: the forced aligner also writes a pause over hesitations, "
+                  "repeated words and other sounds outside the transcript, where the speaker's mouth "
+                  "moves. Each cell is rest_closed over the pauses whose clean recording is at least "
+                  "10 dB below the utterance's speech (`metrics.quiet_silences`), with how many of the "
+                  "pauses that is. rest_closed above counts them all, as the issue defines it.", "",
+                  *quiet, ""]
     if ablations:
         lines += ["### Ablations (validation speakers: this is where the choice was made)", "",
                   *_table_rows(ablations["results"], groups), "",
