@@ -65,8 +65,8 @@ class PipelineConfig:
     babble_libri: bool = True
     #: The gate heads' pause labels: a silence frame is a pause only where the
     #: clean recording is this many dB below the utterance's speech (0: every
-    #: aligned SIL frame; stage_c.gate_labels).
-    quiet_pause_db: float = 0.0
+    #: aligned SIL frame, as until session 6; stage_c.gate_labels).
+    quiet_pause_db: float = 10.0
 
 
 # ------------------------------------------------------------------- the AAM
@@ -169,7 +169,7 @@ def _rest_calibrated(face: FaceModel, k: int) -> Control:
 PRIOR_GATE = (0.05, 0.15)
 #: The gate heads' ramps (section GATE: no pull below lo, the full pose above
 #: hi), closure then rest; what a training writes into the model.
-GATE_RAMPS = ((0.01, 0.05), (0.5, 0.9))
+GATE_RAMPS = ((0.01, 0.05), (0.2, 0.6))
 
 
 def load_prior(face: FaceModel, gate: tuple[float, float] = PRIOR_GATE) -> ArticulatoryPrior:
@@ -617,8 +617,9 @@ def _save_result(name: str, res: dict) -> None:
 #: CO over the three mouth modes {a(2), a(5), a(9)}, plus the gate heads'
 #: cross-entropy (weight 2; section GATE, ramps GATE_RAMPS), chosen in
 #: session 6 on issue 10's validation speakers over the closure term on the
-#: mouth opening (+close:8 in session 5, +close:4 before).
-DEFAULT_LOSS = "co:2,5,9@0.1+gate:2"
+#: mouth opening (+close:8 in session 5, +close:4 before), plus the
+#: training-only phone classifier (weight 0.5, session 7; 2 did worse).
+DEFAULT_LOSS = "co:2,5,9@0.1+gate:2+phone:0.5"
 MSE_LOSS = "mse"
 
 
