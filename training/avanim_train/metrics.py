@@ -358,6 +358,17 @@ def rest_hits(times: Any, mouth_open: Any, segments: SegmentsS, level: float | N
     return out
 
 
+def _hop_rms(x: Any, sample_rate: int, hop_s: float) -> tuple[np.ndarray, int]:
+    """The RMS of each whole hop of ``hop_s`` seconds of a signal, and the hop
+    in samples."""
+    x = np.asarray(x, np.float64).reshape(-1)
+    hop = int(round(hop_s * sample_rate))
+    n = len(x) // hop
+    if n < 1:
+        raise ValueError("the signal is shorter than one hop")
+    return np.sqrt(np.mean(x[: n * hop].reshape(n, hop) ** 2, axis=1)), hop
+
+
 #: dB below the utterance's speech that an aligned silence must lie to be
 #: counted as a quiet pause (quiet_silences).
 QUIET_DB = 10.0
@@ -372,12 +383,8 @@ def quiet_silences(x: Any, sample_rate: int, segments: SegmentsS, below_db: floa
     writes SIL over hesitations, repeats and other sounds outside the
     transcript; there the speaker's mouth moves, and a silence that is as
     loud as the speech is no pause to score a face on."""
-    x = np.asarray(x, np.float64).reshape(-1)
-    hop = int(round(hop_s * sample_rate))
-    n = len(x) // hop
-    if n < 1:
-        raise ValueError("the signal is shorter than one hop")
-    rms = np.sqrt(np.mean(x[: n * hop].reshape(n, hop) ** 2, axis=1))
+    rms, _ = _hop_rms(x, sample_rate, hop_s)
+    n = len(rms)
     db = 20.0 * np.log10(np.maximum(rms, 1e-10))
     t = (np.arange(n) + 0.5) * hop_s
 
@@ -476,12 +483,8 @@ def envelope_follower(x: Any, sample_rate: int = 16000, hop_s: float = 0.01,
     hop, followed with ``env += k (rms - env)``, k = ``attack`` when rising and
     ``release`` when falling, divided by its 95th percentile. Returns
     ``(times_s, mouth_open)`` with times at the hop centres."""
-    x = np.asarray(x, np.float64).reshape(-1)
-    hop = int(round(hop_s * sample_rate))
-    n = len(x) // hop
-    if n < 1:
-        raise ValueError("the signal is shorter than one hop")
-    rms = np.sqrt(np.mean(x[: n * hop].reshape(n, hop) ** 2, axis=1))
+    rms, hop = _hop_rms(x, sample_rate, hop_s)
+    n = len(rms)
     env = np.empty(n)
     e = 0.0
     for i, r in enumerate(rms):
