@@ -47,8 +47,8 @@ class PipelineConfig:
 
     conf: dict = field(default_factory=lambda: dict(window=33, left=16, right=16, k_vb=3, stride=3))
     stage_a: StageAConfig = field(default_factory=StageAConfig)
-    #: The shipped default's schedule: 8 epochs of 60,000 windows.
-    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=8, windows_per_epoch=60_000))
+    #: The shipped default's schedule: 12 epochs of 60,000 windows (8 until session 7).
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=12, windows_per_epoch=60_000))
     #: Augmented copies of each training utterance (the shipped default: 2).
     augment_copies: int = 2
     seed: int = 0
