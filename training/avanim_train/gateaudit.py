@@ -1,0 +1,143 @@
+"""Where does a model shut the mouth when it should not, and where does it
+fail to rest? The audit behind session 7's changes (issue 10), on the
+validation speakers by default (never the place to tune on the test ones):
+
+    python -m avanim_train.gateaudit --models models/default.avm [more.avm ...]
+    python -m avanim_train.gateaudit --models M.avm --split test --json out.json
+
+For every non-bilabial phone segment of 30 ms or more, is the mouth shut
+(at most 0.25 L, the closure threshold of :func:`metrics.closure_hits`)
+anywhere in the middle half of the segment? Shares per phone, clean and under
+babble: a closure head that fires on /t d n k/ shows here, and it is what
+costs r. For every pause that :func:`metrics.rest_hits` counts: where it is
+(the utterance's first or last segment, or inside) and whether its audio is
+quiet (:func:`metrics.quiet_silences`), with the share that rests shut in each.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import metrics
+from .align import BILABIALS, SIL
+
+#: The middle of a segment that must be shut to count it: [start + q, end - q]
+#: with q = MIDDLE_TRIM * duration (a half: the edges belong to the neighbours).
+MIDDLE_TRIM = 0.25
+
+
+def false_closures(times: Any, mouth_open: Any, segments: metrics.SegmentsS,
+                   level: float | None = None) -> list[tuple[str, bool]]:
+    """(phone, shut) for each non-bilabial, non-pause segment of at least
+    30 ms: is the minimum of mouth_open over its middle half at most
+    0.25 L? An utterance whose level is not positive gives no segments."""
+    t, v = metrics._track(times, mouth_open)
+    L = metrics.vowel_level(t, v, segments) if level is None else level
+    if not L > 0:
+        return []
+    out = []
+    for s, e, p in segments:
+        if p == SIL or p in BILABIALS or e - s < metrics.MIN_BILABIAL_S - 1e-9:
+            continue
+        q = MIDDLE_TRIM * (e - s)
+        m = metrics._window_values(t, v, s + q, e - q).min()
+        out.append((p, bool(m <= metrics.CLOSED_FRACTION * L)))
+    return out
+
+
+def pause_places(segments: metrics.SegmentsS) -> list[str]:
+    """"lead", "trail" or "inner" for each pause metrics.rest_hits counts, in its order."""
+    out = []
+    for i, (s, e, p) in enumerate(segments):
+        if p == SIL and e - s >= metrics.MIN_SILENCE_S - 1e-9:
+            out.append("lead" if i == 0 else "trail" if i == len(segments) - 1 else "inner")
+    return out
+
+
+def audit(per_utt: list[dict]) -> dict:
+    """Pool per-utterance records (``false``: false_closures, ``rests``,
+    ``quiet``, ``places``) into shares: ``false_closure`` over all segments
+    and per phone (share, count), ``rest`` per place and per quietness."""
+    fc: dict[str, list[bool]] = {}
+    rest: dict[str, list[bool]] = {}
+    for rec in per_utt:
+        for p, shut in rec["false"]:
+            fc.setdefault(p, []).append(shut)
+        for hit, quiet, place in zip(rec["rests"], rec["quiet"], rec["places"]):
+            rest.setdefault(place, []).append(hit)
+            rest.setdefault("quiet" if quiet else "loud", []).append(hit)
+    every = [x for xs in fc.values() for x in xs]
+    return {"false_closure": float(np.mean(every)) if every else float("nan"), "n_segments": len(every),
+            "by_phone": {p: (float(np.mean(x)), len(x)) for p, x in sorted(fc.items(), key=lambda kv: -len(kv[1]))},
+            "rest": {k: (float(np.mean(x)), len(x)) for k, x in rest.items()}}
+
+
+def run(models: list[tuple[Path, str]], split: str = "val") -> dict:
+    from . import realeval
+
+    utts = realeval.eval_set(split)
+    bank = realeval.babble_bank()
+    out: dict = {}
+    quiet: dict[str, list[bool]] = {}
+    for path, label in models:
+        system = realeval.avm_system(path)
+        per: dict[str, list[dict]] = {}
+        for u in utts:
+            segs = metrics.segments_seconds(u.segments)
+            x = realeval.load_signal(u, bank)
+            if u.id not in quiet:
+                clean = x if u.condition == "clean" else realeval.load_signal(
+                    realeval.EvalUtt(**{**u.__dict__, "condition": "clean", "cache": {}}))
+                quiet[u.id] = metrics.quiet_silences(clean, 16000, segs)
+            t, v = system(x)
+            L = metrics.vowel_level(t, v, segs)
+            if not np.isfinite(L):
+                continue
+            per.setdefault(u.condition, []).append(
+                {"false": false_closures(t, v, segs, L), "rests": metrics.rest_hits(t, v, segs, L),
+                 "quiet": quiet[u.id], "places": pause_places(segs)})
+        out[label] = {cond: audit(recs) for cond, recs in per.items()}
+    return out
+
+
+def report(results: dict) -> str:
+    lines = []
+    for label, conds in results.items():
+        for cond, a in conds.items():
+            top = ", ".join(f"{p} {s:.2f} ({n})" for p, (s, n) in list(a["by_phone"].items())[:12])
+            rest = ", ".join(f"{k} {s:.2f} ({n})" for k, (s, n) in a["rest"].items())
+            lines += [f"{label} [{cond}]: shut in the middle of {a['false_closure']:.2f} of "
+                      f"{a['n_segments']} non-bilabial segments; by phone: {top}",
+                      f"{label} [{cond}]: rest by place and audio: {rest}"]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m avanim_train.gateaudit", description=__doc__.split("\n")[0])
+    ap.add_argument("--models", nargs="+", required=True, metavar="PATH[=LABEL]")
+    ap.add_argument("--split", choices=("val", "test"), default="val")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    models = []
+    for spec in args.models:
+        path, _, label = spec.partition("=")
+        if not Path(path).is_file():
+            ap.error(f"{path}: no such model file")
+        models.append((Path(path), label or Path(path).name))
+    res = run(models, args.split)
+    if not res:
+        print("gateaudit: no utterances", file=sys.stderr)
+        return 1
+    print(report(res))
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
