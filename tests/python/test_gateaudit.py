@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from avanim_train.gateaudit import audit, false_closures, pause_places
+from test_metrics_real import _track as _pieces
 
 T = np.arange(0, 1.8, 0.01)
 SEGS = [(0.0, 0.3, "SIL"), (0.3, 0.5, "AA"), (0.5, 0.6, "T"), (0.6, 0.8, "AA"), (0.8, 0.9, "M"),
@@ -14,10 +15,7 @@ SEGS = [(0.0, 0.3, "SIL"), (0.3, 0.5, "AA"), (0.5, 0.6, "T"), (0.6, 0.8, "AA"), 
 
 
 def _track(pieces):
-    v = np.zeros_like(T)
-    for s, e, x in pieces:
-        v[(T >= s - 1e-9) & (T < e - 1e-9)] = x
-    return v
+    return _pieces(pieces, T)
 
 
 def test_false_closures_look_at_the_middle_half():

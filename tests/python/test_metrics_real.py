@@ -23,11 +23,11 @@ from avanim_train.metrics import (
 T = np.arange(100) * 0.01
 
 
-def _track(pieces):
-    """[(start_s, end_s, value)] -> values at T (0 elsewhere)."""
-    v = np.zeros_like(T)
+def _track(pieces, t=T):
+    """[(start_s, end_s, value)] -> values at the times t (0 elsewhere)."""
+    v = np.zeros_like(t)
     for s, e, x in pieces:
-        v[(T >= s - 1e-9) & (T < e - 1e-9)] = x
+        v[(t >= s - 1e-9) & (t < e - 1e-9)] = x
     return v
 
 

@@ -91,9 +91,7 @@ def run(models: list[tuple[Path, str]], split: str = "val") -> dict:
             segs = metrics.segments_seconds(u.segments)
             x = realeval.load_signal(u, bank)
             if u.id not in quiet:
-                clean = x if u.condition == "clean" else realeval.load_signal(
-                    realeval.EvalUtt(**{**u.__dict__, "condition": "clean", "cache": {}}))
-                quiet[u.id] = metrics.quiet_silences(clean, 16000, segs)
+                quiet[u.id] = realeval.quiet_pauses(u, x)
             t, v = system(x)
             L = metrics.vowel_level(t, v, segs)
             if not np.isfinite(L):

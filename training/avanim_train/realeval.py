@@ -230,6 +230,14 @@ def s1_test_mse() -> dict[str, float]:
             "eps_silence_prior": b["eps_silence"]}
 
 
+def quiet_pauses(u: EvalUtt, x: np.ndarray | None = None) -> list[bool]:
+    """metrics.quiet_silences of the utterance, always on its clean recording
+    (``x``, the signal already loaded for ``u``, is reused when it is clean)."""
+    clean = x if x is not None and u.condition == "clean" else load_signal(
+        EvalUtt(**{**u.__dict__, "condition": "clean", "cache": {}}))
+    return metrics.quiet_silences(clean, 16000, metrics.segments_seconds(u.segments))
+
+
 def score(utts: list[EvalUtt], run_audio=None, run_phones=None, bank=None, desc: str = "") -> dict[str, dict]:
     from tqdm import tqdm
 
@@ -246,9 +254,7 @@ def score(utts: list[EvalUtt], run_audio=None, run_phones=None, bank=None, desc:
             x = load_signal(u, bank)
             t, v = run_audio(x)
         if u.id not in quiet:
-            clean = x if x is not None and u.condition == "clean" else load_signal(
-                EvalUtt(**{**u.__dict__, "condition": "clean", "cache": {}}))
-            quiet[u.id] = metrics.quiet_silences(clean, 16000, segs)
+            quiet[u.id] = quiet_pauses(u, x)
         res = metrics.real_voice(t, v, segs)
         per.append((u, {**res, "quiet": quiet[u.id]}))
     return {name: metrics.real_voice_pooled(r for u, r in per if pred(u)) for name, pred in GROUPS}
