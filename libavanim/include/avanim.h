@@ -123,6 +123,7 @@ typedef struct {
     const char *meta;         /* JSON provenance text from the META section, or NULL */
     uint32_t meta_len;        /* its length in bytes (not NUL-terminated) */
     uint32_t n_gates;         /* gate heads (section GATE): 0 = none; 2 = lips shut, at rest */
+    uint32_t level_gate;      /* 1 if the model has the level gate (section LEVL), else 0 */
 } avanim_model_info;
 
 size_t avanim_model_get_size(void);
@@ -240,6 +241,19 @@ uint32_t avanim_animator_lookahead_samples(const avanim_animator *anim);
  * AVANIM_ERR_NULL), with the same rules, and writes nothing on error. */
 int avanim_animator_set_gate_ramp(avanim_animator *anim, uint32_t gate, float lo, float hi);
 int avanim_animator_get_gate_ramp(const avanim_animator *anim, uint32_t gate, float *lo, float *hi);
+
+/* The level gate (section LEVL, docs/inference.md section 5): a pull to the
+ * rest pose, w = clip((q - lo) / (hi - lo), 0, 1), where the frame's level q
+ * dB below the running peak of the audio's own level. init() takes the
+ * model's lo and hi; set() overrides them for this animator, with the same
+ * rules as the gate ramps (every frame written after the call; reset()
+ * keeps them). A lo beyond any level difference (1000 dB) switches it off.
+ * Refused (nothing changed) with AVANIM_ERR_NULL for a NULL anim,
+ * AVANIM_ERR_STATE if anim is not initialised, AVANIM_ERR_ARG for a model
+ * without LEVL or unless 0 <= lo < hi, both finite. get() writes the values
+ * in force (both pointers required: AVANIM_ERR_NULL), nothing on error. */
+int avanim_animator_set_level_gate(avanim_animator *anim, float lo, float hi);
+int avanim_animator_get_level_gate(const avanim_animator *anim, float *lo, float *hi);
 
 /* -------------------------------------------------------------- front end */
 

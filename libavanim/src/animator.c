@@ -32,6 +32,7 @@ typedef struct {
     uint32_t h2, dense, dq;         /* 2*H2; D floats; D activations (int8) */
     uint32_t y, yg, acc, raw;       /* K_VB x D_V; K_VB x G gate logits; K_VB x (D_V + G); C */
     uint32_t frame;                 /* the frame being made, copied out bytewise */
+    uint32_t lev, lev_n;            /* level gate: ring of lev_n MFCC frame levels (dB); 0: none */
     uint32_t total;
 } layout;
 
@@ -54,6 +55,8 @@ struct avanim_animator {
      * init, then what avanim_animator_set_gate_ramp() sets. Configuration,
      * like the schedule: reset() keeps them. */
     float gate_lo[AVANIM_MAX_GATES], gate_hi[AVANIM_MAX_GATES];
+    float level_lo, level_hi;    /* the level gate's in force: configuration too */
+    float level_peak;            /* its running peak P (dB), stream state */
 };
 
 /* ------------------------------------------------------------- layout */
@@ -117,6 +120,9 @@ static void make_layout(const avanim_model *m, int schedule, int with_ring, layo
     L->acc = grab(&cur, F * m->k_vb * (m->n_aam + m->n_gates));
     L->raw = grab(&cur, F * C);
     L->frame = grab(&cur, sizeof(avanim_frame));
+    /* the level gate reads frames c - h .. c + h at emission, when c + D is the newest */
+    L->lev_n = m->level ? av_lookahead_frames(m) + m->lvl_half + 1u : 0u;
+    L->lev = m->level ? grab(&cur, F * L->lev_n) : 0u;
     L->total = (cur + 15u) & ~15u;
 }
 
@@ -291,6 +297,29 @@ static void run_window(avanim_animator *a, int64_t w)
     a->carried = 1;
 }
 
+/* The level gate on output frame n (docs/inference.md section 5): the
+ * loudest level of MFCC frames c - h .. c + h (c = n*s; frames before the
+ * signal have none) against the running peak, which is the newest frame's,
+ * c + (K_VB/2)*s + R. */
+static void level_apply(const avanim_animator *a, int64_t n, float *aam)
+{
+    const avanim_model *m = a->model;
+    const float *lev = cfl(a, a->lay.lev);
+    const int64_t c = n * (int64_t)m->stride, h = (int64_t)m->lvl_half;
+    float top = lev[ring_slot(c + h, a->lay.lev_n)];
+    for (int64_t j = (c - h > 0 ? c - h : 0); j < c + h; j++) {
+        const float e = lev[ring_slot(j, a->lay.lev_n)];
+        top = e > top ? e : top;
+    }
+    const float q = a->level_peak - top;
+    float w = (q - a->level_lo) / (a->level_hi - a->level_lo);
+    w = w > 0.0f ? w : 0.0f; /* a NaN goes to 0: no pull */
+    w = w < 1.0f ? w : 1.0f;
+    const float *pose = m->gate_poses + (size_t)m->lvl_pose * m->n_aam;
+    for (uint32_t j = 0; j < m->n_aam; j++)
+        aam[j] = aam[j] + w * (pose[j] - aam[j]);
+}
+
 static int frame_finite(const avanim_model *m, const avanim_frame *f)
 {
     int ok = 1;
@@ -340,6 +369,8 @@ static int accumulate(avanim_animator *a, int64_t w, unsigned char *out)
         f->aam[j] = slot[j] * inv;
     if (G)
         av_gates_apply(m, a->gate_lo, a->gate_hi, slot + D, inv, f->aam);
+    if (m->level)
+        level_apply(a, done, f->aam);
     memset(slot, 0, DG * sizeof *slot);
     av_aam_synthesize(m, f->aam, f->landmarks, f->controls);
     a->next_out = (uint64_t)done + 1u;
@@ -380,6 +411,20 @@ static int step_model_sample(avanim_animator *a, float x, unsigned char *out)
     if (!av_mfcc_push((av_mfcc *)(void *)((unsigned char *)a + a->lay.mfcc), x, raw))
         return 0;
     av_features_normalise(m, raw);
+    if (m->level) { /* the frame's level and the running peak (the level gate) */
+        const float e = raw[0] * m->lvl_k, p = a->level_peak;
+        float *lev = fl(a, a->lay.lev);
+        lev[ring_slot(a->n_mfcc, a->lay.lev_n)] = e;
+        if (a->n_mfcc == 0) {
+            a->level_peak = e;
+        } else if (e > p) {
+            const float u = p + m->lvl_rise;
+            a->level_peak = e < u ? e : u;
+        } else {
+            const float u = p - m->lvl_decay;
+            a->level_peak = u > e ? u : e;
+        }
+    }
     store_feature(a, raw, a->n_mfcc);
     const int64_t newest = a->n_mfcc++;
 
@@ -443,6 +488,7 @@ static void clear_state(avanim_animator *a)
     a->next_window = -(int64_t)(m->k_vb / 2u);
     a->next_out = 0;
     a->n_target = 0;
+    a->level_peak = 0.0f;
 }
 
 avanim_config avanim_config_default(void)
@@ -488,6 +534,8 @@ int avanim_animator_init(void *mem, size_t size, const avanim_model *model,
         a->gate_lo[g] = model->gate_lo[g];
         a->gate_hi[g] = model->gate_hi[g];
     }
+    a->level_lo = model->lvl_lo;
+    a->level_hi = model->lvl_hi;
     int err = av_mfcc_init((av_mfcc *)(void *)((unsigned char *)a + L.mfcc), &model->mfcc);
     if (err)
         return err;
@@ -649,6 +697,38 @@ int avanim_animator_flush(avanim_animator *a, avanim_frame *frames, size_t max_f
     }
     a->done = a->next_out >= a->n_target;
     *n_frames = got;
+    return AVANIM_OK;
+}
+
+/* The rule the parser holds LEVL's lo and hi to (model.c, parse_levl). */
+static int level_valid(float lo, float hi)
+{
+    return isfinite(lo) && isfinite(hi) && lo >= 0.0f && lo < hi && isfinite(hi - lo);
+}
+
+int avanim_animator_set_level_gate(avanim_animator *a, float lo, float hi)
+{
+    if (!a)
+        return AVANIM_ERR_NULL;
+    if (a->magic != ANIM_MAGIC)
+        return AVANIM_ERR_STATE;
+    if (!a->model->level || !level_valid(lo, hi))
+        return AVANIM_ERR_ARG;
+    a->level_lo = lo;
+    a->level_hi = hi;
+    return AVANIM_OK;
+}
+
+int avanim_animator_get_level_gate(const avanim_animator *a, float *lo, float *hi)
+{
+    if (!a || !lo || !hi)
+        return AVANIM_ERR_NULL;
+    if (a->magic != ANIM_MAGIC)
+        return AVANIM_ERR_STATE;
+    if (!a->model->level)
+        return AVANIM_ERR_ARG;
+    *lo = a->level_lo;
+    *hi = a->level_hi;
     return AVANIM_OK;
 }
 

@@ -4,6 +4,7 @@
  * CRC are checked before anything uses them, and each kind of failure has
  * its own error code, so a corrupt or hostile file is refused cleanly.
  */
+#include <float.h>
 #include <math.h>
 #include <string.h>
 
@@ -15,6 +16,7 @@
 #define MAX_SECTIONS 32u
 #define CONF_FIELDS 18u
 #define QACT_SIZE 16u
+#define AV_DB_PER_NEPER 4.342944819032518 /* 10 / ln 10 */
 #define AV_I8_MAX_COLS (2u * AV_KERNEL_MAX_COLS) /* columns of an int8 LSTM matrix */
 #define QACT_MIN_EXP (-8)  /* range of input_exp and dense_exp */
 #define QACT_MAX_EXP 24
@@ -380,6 +382,38 @@ static int parse_gate(avanim_model *m, const section *s, const uint8_t *base)
     return finish(&r);
 }
 
+/* Section LEVL: u32 pose, u32 h, f32 decay, rise, lo, hi (docs/model-format.md). */
+#define LEVL_SIZE 24u
+static int parse_levl(avanim_model *m, const section *s, const uint8_t *base)
+{
+    const uint8_t *p = base + s->off;
+    if (s->size != LEVL_SIZE)
+        return AVANIM_ERR_MODEL_SIZE;
+    const uint32_t pose = rd32(p), half = rd32(p + 4);
+    const float decay = rdf32(p + 8), rise = rdf32(p + 12), lo = rdf32(p + 16), hi = rdf32(p + 20);
+    if (pose >= m->n_gates || half > av_lookahead_frames(m))
+        return AVANIM_ERR_MODEL_DIM;
+    /* comparisons written so that a NaN fails them; hi - lo must be finite too */
+    if (!(decay >= 0.0f && decay <= FLT_MAX) || !(rise > 0.0f && rise <= FLT_MAX) ||
+        !(lo >= 0.0f && lo < hi && hi <= FLT_MAX) || !(hi - lo <= FLT_MAX))
+        return AVANIM_ERR_MODEL_VALUE;
+    /* NORM's inverse deviations are positive and finite; a tiny one (a
+     * subnormal) would make k overflow */
+    const float inv = m->norm_inv_std[0];
+    const float k = (float)(AV_DB_PER_NEPER / (sqrt((double)m->mfcc.n_mels) * (double)inv));
+    if (!(k <= FLT_MAX))
+        return AVANIM_ERR_MODEL_VALUE;
+    m->lvl_pose = pose;
+    m->lvl_half = half;
+    m->lvl_decay = decay;
+    m->lvl_rise = rise;
+    m->lvl_lo = lo;
+    m->lvl_hi = hi;
+    m->lvl_k = k;
+    m->level = 1;
+    return AVANIM_OK;
+}
+
 /* Header and section table: everything about the container. */
 static int parse_container(const uint8_t *b, size_t blob_size, section *sec, uint32_t *n_out)
 {
@@ -518,6 +552,10 @@ static int parse(avanim_model *m, const uint8_t *b, size_t blob_size)
     if (gate && (err = parse_gate(m, gate, b)) != AVANIM_OK)
         return err;
 
+    const section *levl = find(sec, n, "LEVL");
+    if (levl && (err = parse_levl(m, levl, b)) != AVANIM_OK)
+        return err;
+
     const section *meta = find(sec, n, "META");
     m->meta = meta ? (const char *)(b + meta->off) : NULL;
     m->meta_len = meta ? meta->size : 0;
@@ -605,5 +643,6 @@ int avanim_model_get_info(const avanim_model *m, avanim_model_info *info)
     info->meta = m->meta;
     info->meta_len = m->meta_len;
     info->n_gates = m->n_gates;
+    info->level_gate = m->level;
     return AVANIM_OK;
 }

@@ -69,6 +69,12 @@ struct avanim_model {
     uint32_t n_gates;
     av_dense gate;
     const float *gate_poses, *gate_lo, *gate_hi;
+    /* Section LEVL (optional, format 1.4): the level gate, a pull to gate
+     * pose lvl_pose where the frame is lvl_lo .. lvl_hi dB below the running
+     * peak of the audio's level (docs/inference.md section 5). lvl_k turns
+     * the normalised c0 into dB (plus a constant). */
+    uint32_t level, lvl_pose, lvl_half;
+    float lvl_decay, lvl_rise, lvl_lo, lvl_hi, lvl_k;
 };
 
 #define AV_MODEL_MAGIC 0x4d4f444cu /* "LDOM": marks a validated model */
@@ -97,6 +103,13 @@ void av_dense_run(const av_dense *d, const void *x, float *y, int32_t *scratch);
  * 0, 1), aam[j] += w * (pose[j] - aam[j]). lo and hi (n_gates each) are the
  * ramps in force: the animator's copy, the file's unless
  * avanim_animator_set_gate_ramp() changed them. */
+/* MFCC frames of look-ahead an output frame waits for beyond its centre,
+ * (K_VB/2)*s + R (docs/inference.md section 3). */
+static inline uint32_t av_lookahead_frames(const struct avanim_model *m)
+{
+    return (m->k_vb / 2u) * m->stride + m->right;
+}
+
 void av_gates_apply(const struct avanim_model *m, const float *lo, const float *hi,
                     const float *sums, float inv, float *aam);
 

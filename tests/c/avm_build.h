@@ -53,6 +53,11 @@ typedef struct {
                               * 2: every bias gate_bias */
     float gate_bias;
     int gate_zero_weights;   /* W all zero (int8: q = 0, scales valid): logit = bias */
+    /* section LEVL (format 1.4): written when levl, and then the minor version is 4 */
+    int levl;
+    uint32_t levl_pose, levl_half;
+    float levl_decay, levl_rise, levl_lo, levl_hi;
+    int levl_extra_bytes;    /* its size too big (negative: too small) by this much */
 } tb_spec;
 
 typedef struct {
@@ -71,6 +76,8 @@ typedef struct {
     char sec_tag[16][4];
     /* where section GATE's arrays went (file offsets; 0 without GATE) */
     uint32_t gate_w_at, gate_scale_at, gate_bias_at, gate_pose_at, gate_lo_at, gate_hi_at;
+    uint32_t norm_at;        /* NORM's mean (its inv_std follows 16-aligned) */
+    uint32_t levl_at;        /* section LEVL (0 without it) */
 } tb_blob;
 
 static tb_spec tb_default(void)
@@ -287,7 +294,7 @@ static void tb_build(tb_blob *b, const tb_spec *s)
     memset(b, 0, sizeof *b);
     b->rng = s->seed;
     const uint32_t n_tab =
-        10 + (s->duplicate_conf ? 1 : 0) + (s->qact ? 1 : 0) + (s->gates ? 1 : 0);
+        10 + (s->duplicate_conf ? 1 : 0) + (s->qact ? 1 : 0) + (s->gates ? 1 : 0) + (s->levl ? 1 : 0);
     b->size = 64 + 16 * n_tab;
 
     for (int rep = 0; rep < (s->duplicate_conf ? 2 : 1); rep++) {
@@ -305,6 +312,7 @@ static void tb_build(tb_blob *b, const tb_spec *s)
     }
 
     tb_begin(b, "NORM");
+    b->norm_at = b->size;
     tb_put_f32s(b, s->n_ceps, 1.0f, 0.0f);
     tb_put_f32s(b, s->n_ceps, 0.05f, 0.2f);
 
@@ -347,6 +355,18 @@ static void tb_build(tb_blob *b, const tb_spec *s)
     if (s->gates)
         tb_gate(b, s);
 
+    if (s->levl) {
+        tb_begin(b, "LEVL");
+        b->levl_at = b->size;
+        tb_u32(b, b->size, s->levl_pose);
+        tb_u32(b, b->size + 4, s->levl_half);
+        tb_f32(b, b->size + 8, s->levl_decay);
+        tb_f32(b, b->size + 12, s->levl_rise);
+        tb_f32(b, b->size + 16, s->levl_lo);
+        tb_f32(b, b->size + 20, s->levl_hi);
+        b->size = (uint32_t)((int32_t)b->size + 24 + s->levl_extra_bytes);
+    }
+
     tb_begin(b, "META");
     const char meta[] = "{\"kind\": \"c-test\"}";
     memcpy(b->buf + b->size, meta, sizeof meta - 1);
@@ -374,7 +394,7 @@ static void tb_build(tb_blob *b, const tb_spec *s)
     memcpy(b->buf, "AVMF", 4);
     b->buf[4] = (uint8_t)s->version;
     b->buf[5] = 0;
-    b->buf[6] = s->gates ? 3 : 0; /* version_minor: 1.3 added GATE */
+    b->buf[6] = s->levl ? 4 : s->gates ? 3 : 0; /* version_minor: 1.3 added GATE, 1.4 LEVL */
     b->buf[7] = 0;
     tb_u32(b, 8, total);
     tb_u32(b, 16, 64);

@@ -1,6 +1,7 @@
 /* Writes small valid .avm files (f32, int8, int8 stored as int16; f32 and
- * int8 with two gate heads, section GATE of format 1.3) into a folder: the
- * seeds of the parser fuzzer.   make_seed DIR */
+ * int8 with two gate heads, section GATE of format 1.3; int8 with the
+ * level gate too, section LEVL of format 1.4) into a folder: the seeds of
+ * the parser fuzzer.   make_seed DIR */
 #include <stdio.h>
 
 #include "avm_build.h"
@@ -42,5 +43,13 @@ int main(int argc, char **argv)
     err |= write_one(argv[1], "tiny_f32_gate.avm", &s);
     s.dtype = s.l1_dtype = 1;
     err |= write_one(argv[1], "tiny_i8_gate.avm", &s);
+    s.levl = 1; /* the level gate at the shipped values */
+    s.levl_pose = 1;
+    s.levl_half = 5;
+    s.levl_decay = 0.01f;
+    s.levl_rise = 2.0f;
+    s.levl_lo = 10.0f;
+    s.levl_hi = 15.0f;
+    err |= write_one(argv[1], "tiny_i8_levl.avm", &s);
     return err;
 }
