@@ -148,6 +148,7 @@ typedef struct {
     const char *meta;
     uint32_t meta_len;
     uint32_t n_gates;
+    uint32_t level_gate;
 } avanim_model_info;
 
 size_t avanim_model_get_size(void);
@@ -184,6 +185,8 @@ int avanim_animator_flush(avanim_animator *anim, avanim_frame *frames, size_t ma
 uint32_t avanim_animator_lookahead_samples(const avanim_animator *anim);
 int avanim_animator_set_gate_ramp(avanim_animator *anim, uint32_t gate, float lo, float hi);
 int avanim_animator_get_gate_ramp(const avanim_animator *anim, uint32_t gate, float *lo, float *hi);
+int avanim_animator_set_level_gate(avanim_animator *anim, float lo, float hi);
+int avanim_animator_get_level_gate(const avanim_animator *anim, float *lo, float *hi);
 
 typedef struct avanim_mfcc avanim_mfcc;
 size_t avanim_mfcc_get_size(const avanim_model *model);

@@ -6,7 +6,9 @@ Through the C tools (sanitizer builds, see conftest.py):
   ``reference.mfcc`` / ``reference.decimate3``;
 - ``build/san/tools/avanim_run``: the whole chain vs ``reference.run`` on
   random models of several shapes, both schedules, float and int8 weights,
-  16 and 48 kHz, float and int16 input, any chunking.
+  16 and 48 kHz, float and int16 input, any chunking; with the gates
+  (section GATE) and the level gate (section LEVL), which the test signals
+  make pull (tests/python/test_level_gate.py checks the level gate on its own).
 
 Tolerances: MFCC error <= 1e-4 of each frame's norm; outputs max abs error
 <= 1e-4 * max(1, std over time of that output) for f32 weights. An int8
@@ -236,7 +238,20 @@ CHAIN_MODELS: dict[str, dict[str, Any]] = {
     # section GATE: two gates (the trained models' closure and rest), and four with k_vb 5
     "h16-gates2": dict(hidden1=16, hidden2=16, dense=32, gates=2),
     "h12-gates4-k5-s2": dict(hidden1=12, hidden2=12, dense=24, n_aam=7, k_vb=5, stride=2, gates=4),
+    # section LEVL: the level gate with the shipped parameters, and with K_VB 1, s 4, R 2 (h 2), where
+    # a frame's levels c-h .. c+h are the whole ring (s = (K_VB/2)*s + R + h) and one pose
+    "h16-gates2-level": dict(hidden1=16, hidden2=16, dense=32, gates=2, level=True),
+    "h8-gates1-level-k1-s4": dict(hidden1=8, hidden2=8, dense=16, n_aam=6, window=9, left=6, right=2,
+                                  k_vb=1, stride=4, gates=1, level=True),
 }
+
+
+def assert_level_fires(ref: R.Frames, label: str) -> None:
+    """A model with LEVL: on the test signal its pull is off (w = 0), full
+    (w = 1) and ramping somewhere, so the comparison covers all three."""
+    w = ref.level_w
+    assert w is not None, label
+    assert (w == 0).any() and (w == 1).any() and ((w > 0) & (w < 1)).any(), (label, np.round(w, 2))
 
 
 @pytest.mark.parametrize("signal_name", ["espeak_clip", "grid_sentence"])
@@ -249,6 +264,8 @@ def test_chain_float(avanim_run: Path, models: ModelFiles, model_name: str, sche
     signal = request.getfixturevalue(signal_name)
     c = run_c(avanim_run, path, signal, tmp_path, schedule=schedule)
     ref = R.run(model, signal, schedule=schedule)
+    if model.level is not None:
+        assert_level_fires(ref, f"{model_name} {signal_name}")
     errs = compare(c.records, ref)
     measurements[f"chain {model_name} {schedule} {signal_name}"] = (
         f"aam {errs['aam']:.2e} landmarks {errs['landmarks']:.2e} controls {errs['controls']:.2e}")
@@ -279,6 +296,7 @@ INT8_MODELS: dict[str, dict[str, Any]] = {
     "h8-dense600": dict(hidden1=8, hidden2=8, dense=600, n_aam=6),  # DOUT over 512 columns
     "h16-gates2": dict(hidden1=16, hidden2=16, dense=32, gates=2),
     "h8-dense600-gates3": dict(hidden1=8, hidden2=8, dense=600, n_aam=6, gates=3),
+    "h16-gates2-level": dict(hidden1=16, hidden2=16, dense=32, gates=2, level=True),  # section LEVL
 }
 
 
@@ -328,8 +346,10 @@ def test_chain_int8(avanim_run: Path, mfcc_dump: Path, models: ModelFiles, model
     qmodel, qpath = models.get(model_name + "-int8", **INT8_MODELS[model_name], seed=21, int8=True)
     c = run_c(avanim_run, qpath, grid_sentence, tmp_path, schedule=schedule)
     cep, sil = c_cepstra(mfcc_dump, qmodel.conf, grid_sentence, tmp_path)
-    assert_bits_equal(c.records, Q.run(qmodel, grid_sentence, schedule=schedule, cepstra=cep,
-                                       silence=sil), f"{model_name} {schedule}")
+    qref = Q.run(qmodel, grid_sentence, schedule=schedule, cepstra=cep, silence=sil)
+    if qmodel.level is not None:
+        assert_level_fires(qref, f"{model_name} int8")
+    assert_bits_equal(c.records, qref, f"{model_name} {schedule}")
     ref_float = R.run(fmodel, grid_sentence, schedule=schedule)
     assert len(c.records) == len(ref_float)
     d_v = fmodel.conf.n_aam

@@ -246,7 +246,7 @@ def test_default_model(avanim_pkg: ModuleType, signal, tmp_path) -> None:
     new = tmp_path / "default-new.avm"
     new.write_bytes(write_avm(_rewrite(m, lo, hi)))
     plain = tmp_path / "default-plain.avm"
-    plain.write_bytes(write_avm(dataclasses.replace(m, gates=None)))
+    plain.write_bytes(write_avm(dataclasses.replace(m, gates=None, level=None)))  # LEVL needs GATE
     with avanim_pkg.Animator(DEFAULT) as a, avanim_pkg.Animator(new) as b, avanim_pkg.Animator(plain) as p:
         assert [a.gate_ramp(g) for g in range(G)] == [
             (float(m.gates.lo[g]), float(m.gates.hi[g])) for g in range(G)]
@@ -258,6 +258,8 @@ def test_default_model(avanim_pkg: ModuleType, signal, tmp_path) -> None:
         assert np.abs(base.aam - want.aam).max() > 1e-4
         for g in range(G):
             a.set_gate_ramp(g, 0.999999, 1.0)
+        if m.level is not None:  # the level gate off too (section LEVL, session 8)
+            a.set_level_gate(1000.0, 1001.0)
         assert _same(a.animate(signal), p.animate(signal))
 
 

@@ -58,8 +58,9 @@ def test_widen_round_trip_default():
     model = avm.read_avm(DEFAULT.read_bytes())
     wide = avm.widen(model)
     blob = avm.write_avm(wide)
-    # format 1.2 (weight type 2), or 1.3 when the model has section GATE
-    assert struct.unpack_from("<2H", blob, 4) == (1, 3 if model.gates is not None else 2)
+    # format 1.2 (weight type 2), 1.3 when the model has section GATE, 1.4 with LEVL
+    minor = 4 if model.level is not None else 3 if model.gates is not None else 2
+    assert struct.unpack_from("<2H", blob, 4) == (1, minor)
     back = avm.read_avm(blob)
     n_widened = 0
     for tag, layer in back.lstm_layers().items():

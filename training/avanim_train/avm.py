@@ -1,4 +1,5 @@
-"""Reader and writer of the ``.avm`` model file (format 1.1; 1.2 with int16-stored int8).
+"""Reader and writer of the ``.avm`` model file (format 1.1; 1.2 with int16-stored int8,
+1.3 with GATE, 1.4 with LEVL).
 
 This is the Python side of ``docs/model-format.md``: :func:`write_avm` lays a
 :class:`AvmModel` out byte by byte as the format prescribes (64-byte header,
@@ -49,9 +50,11 @@ __all__ = [
     "Aam",
     "Qact",
     "Gates",
+    "Levl",
     "AvmModel",
     "write_avm",
     "read_avm",
+    "set_level",
     "quantize",
     "widen",
     "quantize_rows",
@@ -70,6 +73,7 @@ VERSION_MAJOR = 1
 VERSION_MINOR = 1  # 1.1: the optional section QACT
 VERSION_MINOR_INT16 = 2  # 1.2: weight type 2 (int16-stored int8), written only where used
 VERSION_MINOR_GATE = 3  # 1.3: the optional section GATE, written only where used
+VERSION_MINOR_LEVL = 4  # 1.4: the optional section LEVL, written only where used
 HEADER_SIZE = 64
 TABLE_ENTRY_SIZE = 16
 MAX_SECTIONS = 32
@@ -102,10 +106,13 @@ I8_MAX_COLS = 512
 QACT_MIN_EXP, QACT_MAX_EXP = -8, 24
 
 REQUIRED_TAGS = ("CONF", "NORM", "L1FW", "L1BW", "L2FW", "L2BW", "DNS1", "DOUT", "AAMS")
+OPTIONAL_TAGS = ("META", "QACT", "GATE", "LEVL")
 LSTM_TAGS = ("L1FW", "L1BW", "L2FW", "L2BW")
 CONF_SIZE = 72
 N_CONTROLS = 3
 MAX_GATES = 4  # AVANIM_MAX_GATES
+LEVL_SIZE = 24
+DB_PER_NEPER = 4.342944819032518  # 10 / ln 10: the level gate's dB per unit of mean log mel energy
 
 
 def _align(n: int) -> int:
@@ -263,6 +270,40 @@ class Gates:
 
 
 @dataclass
+class Levl:
+    """Section ``LEVL`` (format 1.4): the level gate, a pull to GATE pose
+    ``pose`` where the audio is quiet against its own running peak
+    (docs/inference.md section 5, "The level gate").
+
+    Per MFCC frame i the level ``e_i = z_i,0 * k`` (dB plus a constant,
+    :meth:`k`) feeds a running peak that climbs at most ``rise`` and falls
+    ``decay`` dB a frame; output frame n (centre c) is ``q = P_N - max(e_j,
+    j = c - half .. c + half)`` dB below it, and ``w = clip((q - lo) / (hi -
+    lo), 0, 1)`` pulls its AAM vector to the pose, after the gates. The
+    defaults are the shipped models' (``pipeline.LEVEL_GATE``). The floats
+    are kept as the f32 values the file stores (rounded here), so a model
+    read back compares equal."""
+
+    pose: int = 1
+    half: int = 5
+    decay: float = 0.01
+    rise: float = 2.0
+    lo: float = 10.0
+    hi: float = 15.0
+
+    def __post_init__(self) -> None:
+        with np.errstate(over="ignore"):
+            for name in ("decay", "rise", "lo", "hi"):
+                setattr(self, name, float(np.float32(getattr(self, name))))
+
+    @staticmethod
+    def k(n_mels: int, inv_std_0: float) -> np.float32:
+        """dB per unit of the normalised c0: ``(float)(4.342944819032518 /
+        (sqrt((double)M) * (double)inv_std_0))``, one rounding to float32."""
+        return np.float32(DB_PER_NEPER / (math.sqrt(float(n_mels)) * float(np.float32(inv_std_0))))
+
+
+@dataclass
 class Qact:
     """Section ``QACT``: the activation scales of an int8 model. The network
     input is quantized as ``round(z * 2**input_exp)``, the input of DOUT (the
@@ -299,6 +340,7 @@ class AvmModel:
     extra: dict[str, bytes] = field(default_factory=dict)
     qact: Qact | None = None
     gates: Gates | None = None
+    level: Levl | None = None
 
     @property
     def hidden1(self) -> int:
@@ -609,6 +651,47 @@ def _parse_gate(data: bytes, conf: Conf, dout: DenseLayer) -> Gates:
                  poses=poses, lo=lo, hi=hi)
 
 
+def _levl_bytes(lv: Levl) -> bytes:
+    """Section LEVL: u32 pose, u32 h, f32 decay, rise, lo, hi (24 bytes). The
+    values' rules are the reader's (:func:`_parse_levl`, through write_avm's
+    read-back); a float beyond float32's range is stored as an infinity."""
+    for name in ("pose", "half"):
+        v = getattr(lv, name)
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or not 0 <= int(v) < 1 << 32:
+            raise ValueError(f"LEVL: {name} {v!r} is not a u32")
+    with np.errstate(over="ignore"):
+        values = [float(np.float32(getattr(lv, name))) for name in ("decay", "rise", "lo", "hi")]
+    return struct.pack("<2I4f", int(lv.pose), int(lv.half), *values)
+
+
+def _parse_levl(data: bytes, conf: Conf, gates: Gates | None, norm_inv_std: np.ndarray) -> Levl:
+    if len(data) != LEVL_SIZE:
+        raise ValueError(f"LEVL: size {len(data)}, expected {LEVL_SIZE}")
+    pose, half, decay, rise, lo, hi = struct.unpack("<2I4f", data)
+    if gates is None:
+        raise ValueError("dimensions disagree: LEVL pulls to a pose of section GATE, and the file has none")
+    if pose >= gates.n_gates:
+        raise ValueError(f"dimensions disagree: LEVL pose {pose}, GATE has {gates.n_gates} poses")
+    reach = (conf.k_vb // 2) * conf.stride + conf.right
+    if half > reach:
+        raise ValueError(f"dimensions disagree: LEVL h {half} frames each side, beyond the look-ahead "
+                         f"(k_vb/2)*stride + right = {reach}")
+    if not (math.isfinite(decay) and decay >= 0.0):
+        raise ValueError(f"LEVL: decay {decay} (need finite, >= 0)")
+    if not (math.isfinite(rise) and rise > 0.0):
+        raise ValueError(f"LEVL: rise {rise} (need finite, > 0)")
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi):
+        raise ValueError(f"LEVL: lo={lo}, hi={hi} (need finite, 0 <= lo < hi)")
+    inv = float(norm_inv_std[0])
+    if not inv > 0.0:
+        raise ValueError(f"LEVL: NORM.inv_std[0] is {inv}; the level gate's dB scale needs it positive")
+    with np.errstate(over="ignore"):
+        k = Levl.k(conf.n_mels, inv)
+    if not (np.isfinite(k) and k > 0):
+        raise ValueError(f"LEVL: NORM.inv_std[0] {inv} gives a dB scale beyond float32 ({float(k)})")
+    return Levl(pose=pose, half=half, decay=decay, rise=rise, lo=lo, hi=hi)
+
+
 def _norm_bytes(model: AvmModel) -> bytes:
     c = model.conf.n_ceps
     s = _SectionWriter()
@@ -646,7 +729,7 @@ def write_avm(model: AvmModel) -> bytes:
     """The ``.avm`` bytes of ``model``.
 
     Sections in the order CONF NORM L1FW L1BW L2FW L2BW DNS1 DOUT AAMS
-    [QACT] [META] [unknown sections]. The result is validated with :func:`read_avm`
+    [QACT] [GATE] [LEVL] [META] [unknown sections]. The result is validated with :func:`read_avm`
     before it is returned, so an inconsistent model raises ValueError here.
     """
     sections: list[tuple[str, bytes]] = [("CONF", _conf_bytes(model.conf)), ("NORM", _norm_bytes(model))]
@@ -659,19 +742,28 @@ def write_avm(model: AvmModel) -> bytes:
         sections.append(("QACT", struct.pack("<2i2I", model.qact.input_exp, model.qact.dense_exp, 0, 0)))
     if model.gates is not None:
         sections.append(("GATE", _gate_bytes(model.gates, model.conf, model.dense)))
+    if model.level is not None:
+        sections.append(("LEVL", _levl_bytes(model.level)))
     if model.meta is not None:
         sections.append(("META", json.dumps(model.meta, sort_keys=True).encode("utf-8")))
     for tag, data in model.extra.items():
-        if tag in REQUIRED_TAGS or tag in ("META", "QACT", "GATE"):
+        if tag in REQUIRED_TAGS or tag in OPTIONAL_TAGS:
             raise ValueError(f"extra section {tag!r} clashes with a known tag")
         sections.append((tag, bytes(data)))
-    layers = list(model.lstm_layers().values()) + [model.dns1, model.dout]
-    minor = VERSION_MINOR_INT16 if any(x.dtype == DTYPE_INT16 for x in layers) else VERSION_MINOR
-    if model.gates is not None:
-        minor = VERSION_MINOR_GATE
-    blob = _assemble(sections, minor)
+    blob = _assemble(sections, _minor_version(model))
     read_avm(blob)  # the writer never produces a file the reader refuses
     return blob
+
+
+def _minor_version(model: AvmModel) -> int:
+    """The minor version a file of ``model`` is written as: the lowest that
+    has everything it uses (1.4 LEVL, 1.3 GATE, 1.2 weight type 2, else 1.1)."""
+    layers = list(model.lstm_layers().values()) + [model.dns1, model.dout]
+    if model.level is not None:
+        return VERSION_MINOR_LEVL
+    if model.gates is not None:
+        return VERSION_MINOR_GATE
+    return VERSION_MINOR_INT16 if any(x.dtype == DTYPE_INT16 for x in layers) else VERSION_MINOR
 
 
 # ------------------------------------------------------------------- reading
@@ -973,6 +1065,7 @@ def read_avm(data: bytes) -> AvmModel:
         qact = Qact(input_exp=ie, dense_exp=de)
 
     gates = _parse_gate(sec("GATE"), conf, dout) if "GATE" in entries else None
+    level = _parse_levl(sec("LEVL"), conf, gates, norm_inv_std) if "LEVL" in entries else None
 
     meta = None
     if "META" in entries:
@@ -980,13 +1073,44 @@ def read_avm(data: bytes) -> AvmModel:
             meta = json.loads(sec("META").decode("utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError) as e:
             raise ValueError(f"META: not UTF-8 JSON ({e})") from e
-    known = set(REQUIRED_TAGS) | {"META", "QACT", "GATE"}
+    known = set(REQUIRED_TAGS) | set(OPTIONAL_TAGS)
     extra = {tag: sec(tag) for tag in entries if tag not in known}
 
     return AvmModel(conf=conf, norm_mean=norm_mean, norm_inv_std=norm_inv_std,
                     l1fw=layers["L1FW"], l1bw=layers["L1BW"], l2fw=layers["L2FW"],
                     l2bw=layers["L2BW"], dns1=dns1, dout=dout, aam=aam, meta=meta, extra=extra,
-                    qact=qact, gates=gates)
+                    qact=qact, gates=gates, level=level)
+
+
+def set_level(data: bytes, level: Levl | None) -> bytes:
+    """The ``.avm`` file ``data`` with section LEVL set to ``level`` (added
+    after GATE, or replaced where it stands) or removed (``None``). Every
+    other section keeps its bytes and its place in the table; only the
+    header and table change (offsets, CRC) and the minor version: 4 with
+    LEVL (or the file's own, if later), and without it what
+    :func:`write_avm` writes for the model. The result is validated with
+    :func:`read_avm` (so a LEVL the model cannot have raises ValueError)."""
+    data = bytes(data)
+    model = read_avm(data)
+    _, vmin = struct.unpack_from("<2H", data, 4)
+    entries = _parse_table(data)
+    sections = [(tag, data[off:off + size]) for tag, (off, size) in entries.items() if tag != "LEVL"]
+    if level is not None:
+        raw = _levl_bytes(level)
+        tags = list(entries)
+        if "LEVL" in entries:
+            at = tags.index("LEVL")
+        elif "GATE" in entries:
+            at = [t for t, _ in sections].index("GATE") + 1
+        else:
+            at = len(sections)  # the read-back below refuses it: LEVL needs GATE
+        sections.insert(at, ("LEVL", raw))
+        minor = max(vmin, VERSION_MINOR_LEVL)
+    else:
+        minor = _minor_version(dataclasses.replace(model, level=None)) if vmin == VERSION_MINOR_LEVL else vmin
+    blob = _assemble(sections, minor)
+    read_avm(blob)
+    return blob
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -995,7 +1119,12 @@ def main(argv: list[str] | None = None) -> int:
     (:func:`widen`; the firmware build of ``make mcu-test`` uses it).
     ``python -m avanim_train.avm ramps IN OUT LO,HI [LO,HI ...]``: the same
     model with other gate ramps (section GATE), one pair per gate; the
-    network is unchanged, so the ramps can be chosen after training."""
+    network is unchanged, so the ramps can be chosen after training.
+    ``python -m avanim_train.avm level FILE [--pose P --half H --decay D
+    --rise R --lo LO --hi HI] [-o OUT]``: add or replace the level gate
+    (section LEVL; the defaults are the shipped models', pipeline.LEVEL_GATE),
+    ``--remove`` to drop it; FILE is rewritten unless -o names another file,
+    and every other section keeps its bytes (:func:`set_level`)."""
     import argparse
 
     ap = argparse.ArgumentParser(prog="python -m avanim_train.avm", description=main.__doc__)
@@ -1010,9 +1139,42 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("input")
     r.add_argument("output")
     r.add_argument("ramps", nargs="+", metavar="LO,HI", help="one pair per gate, 0 <= LO < HI <= 1")
+    lv = sub.add_parser("level", help="add, replace or remove the level gate (section LEVL, format 1.4)")
+    lv.add_argument("input")
+    lv.add_argument("-o", "--output", default=None, help="where to write (default: rewrite the input)")
+    shipped = Levl()
+    for name, kind, what in (("pose", int, "the GATE pose it pulls to"),
+                             ("half", int, "frames each side of the frame's centre"),
+                             ("decay", float, "dB the peak falls per MFCC frame"),
+                             ("rise", float, "dB the peak climbs at most per MFCC frame"),
+                             ("lo", float, "dB below the peak where the pull starts"),
+                             ("hi", float, "dB below the peak where the pull is complete")):
+        lv.add_argument(f"--{name}", type=kind, default=None,
+                        help=f"{what} (default {getattr(shipped, name):g})")
+    lv.add_argument("--remove", action="store_true", help="drop section LEVL")
     args = ap.parse_args(argv)
     with open(args.input, "rb") as f:
-        model = read_avm(f.read())
+        data = f.read()
+    if args.cmd == "level":
+        names = ("pose", "half", "decay", "rise", "lo", "hi")
+        given = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
+        if args.remove and given:
+            ap.error("--remove takes no level gate values (" + ", ".join(f"--{n}" for n in given) + ")")
+        level = None if args.remove else dataclasses.replace(shipped, **given)
+        try:
+            out = set_level(data, level)
+        except ValueError as e:
+            ap.error(f"{args.input}: {e}")
+        dest = args.output or args.input
+        with open(dest, "wb") as f:
+            f.write(out)
+        if level is None:
+            print(f"{dest}: no level gate")
+        else:
+            print(f"{dest}: level gate pose {level.pose}, h {level.half}, decay {level.decay:g}, "
+                  f"rise {level.rise:g}, lo {level.lo:g}, hi {level.hi:g} dB")
+        return 0
+    model = read_avm(data)
     if args.cmd == "ramps":
         if model.gates is None:
             ap.error(f"{args.input} has no section GATE")

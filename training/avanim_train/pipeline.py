@@ -24,7 +24,7 @@ import torch
 
 from . import metrics
 from .align import PHONES, load_alignment
-from .avm import Aam, Conf, Control, write_avm
+from .avm import Aam, AvmModel, Conf, Control, Levl, write_avm
 from .losses import PerceptualLoss
 from .stage_a import ArticulatoryPrior, PhoneToAam, StageAConfig, make_sentences, phones_at, train_stage_a
 from .stage_c import TrainConfig, Utt, Windows, cepstra_for, norm_stats, output_times, predict, train
@@ -170,6 +170,13 @@ PRIOR_GATE = (0.05, 0.15)
 #: The gate heads' ramps (section GATE: no pull below lo, the full pose above
 #: hi), closure then rest; what a training writes into the model.
 GATE_RAMPS = ((0.01, 0.05), (0.2, 0.6))
+#: The level gate (section LEVL, docs/inference.md section 5): pull to gate
+#: pose 1 (rest) where the frame's loudest level over h = 5 frames each side
+#: is lo = 10 .. hi = 15 dB below the running peak, which climbs at most 2 dB
+#: and falls 0.01 dB (1 dB/s) per MFCC frame; chosen on the validation
+#: speakers in session 8 (models/MODEL_CARD.md). Written beside GATE_RAMPS
+#: into a model with the two gate heads.
+LEVEL_GATE = dict(pose=1, half=5, decay=0.01, rise=2.0, lo=10.0, hi=15.0)
 
 
 def load_prior(face: FaceModel, gate: tuple[float, float] = PRIOR_GATE) -> ArticulatoryPrior:
@@ -562,17 +569,26 @@ def score(face: FaceModel, utts: list[Utt], preds: list[np.ndarray], against: st
     return {g: metrics.evaluate_pooled(items) for g, items in groups.items()}
 
 
+def with_level_gate(m: AvmModel) -> AvmModel:
+    """``m`` with section LEVL (:data:`LEVEL_GATE`) where it has the two gate
+    heads (closure, rest: the level gate pulls to the rest pose); else ``m``."""
+    if m.gates is None or m.gates.n_gates != 2:
+        return m
+    return replace(m, level=Levl(**LEVEL_GATE))
+
+
 def export(model: Trained, face: FaceModel, name: str, meta: dict) -> dict:
     """Write models/<name>.avm (int8), models/<name>-f32.avm and models/<name>.onnx
-    (float), check the C core on them, return sizes."""
+    (float), check the C core on them, return sizes. A model with the two
+    gate heads (ramps GATE_RAMPS) gets the level gate too (LEVEL_GATE)."""
     from .blstm import to_avm
     from .onnx_export import export_onnx
 
     MODELS.mkdir(parents=True, exist_ok=True)
     args = (model.net, model.conf, model.norm_mean, model.norm_inv_std, face.avm_aam(),
             model.t_mean, model.t_std)
-    f32 = to_avm(*args, meta=meta)
-    i8 = to_avm(*args, meta=meta, int8=True)
+    f32 = with_level_gate(to_avm(*args, meta=meta))
+    i8 = with_level_gate(to_avm(*args, meta=meta, int8=True))
     (MODELS / f"{name}.avm").write_bytes(write_avm(i8))
     (MODELS / f"{name}-f32.avm").write_bytes(write_avm(f32))
     export_onnx(f32, MODELS / f"{name}.onnx")

@@ -25,6 +25,8 @@ Sections of docs/inference.md and where they live here:
 - LSTM step, dense layers .......... :func:`lstm_step`, :func:`dense`
 - schedules ........................ :func:`exact_predictions`, :func:`streaming_predictions`
 - overlap average, synthesis ....... :func:`overlap_average`, :func:`synthesize`
+- gates, the level gate ............ :func:`apply_gates`, :func:`level_weights`,
+                                     :func:`apply_level`
 - the whole chain .................. :func:`run`
 """
 
@@ -55,6 +57,10 @@ __all__ = [
     "exact_predictions",
     "streaming_predictions",
     "overlap_average",
+    "apply_gates",
+    "normalised",
+    "level_weights",
+    "apply_level",
     "synthesize",
     "run",
 ]
@@ -266,8 +272,7 @@ def dense(layer: QDense, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def quantized_features(model: AvmModel, cepstra: np.ndarray, input_exp: int) -> np.ndarray:
     """``q15((c - mean) * inv_std, input_exp)`` of raw cepstra, with the
     normalisation in float32 as the C core does it."""
-    z = (_f32(cepstra) - _f32(model.norm_mean)) * _f32(model.norm_inv_std)
-    return q15(z, input_exp)
+    return q15(normalised(model, cepstra), input_exp)
 
 
 def _exact(net: QNet, x: np.ndarray, left: int, k_vb: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -349,6 +354,28 @@ def apply_gates(gates, a: np.ndarray, z: np.ndarray) -> np.ndarray:
     return a
 
 
+def normalised(model: AvmModel, cepstra: np.ndarray) -> np.ndarray:
+    """``(c - mean) * inv_std`` in float32 as the C core computes its
+    features (before :func:`quantized_features` rounds them)."""
+    return (_f32(cepstra) - _f32(model.norm_mean)) * _f32(model.norm_inv_std)
+
+
+def level_weights(model: AvmModel, cepstra: np.ndarray, n_out: int) -> np.ndarray:
+    """The level gate's pull w (n_out,) float32 (docs/inference.md section
+    5): the levels ``e_i = z_i,0 * k`` of the float features z (the C
+    core's, before quantization) of MFCC frames 0 .. and the running peak,
+    in float32 operation by operation (:func:`avanim_train.reference.level_weights`)."""
+    e = R.level_levels(model, normalised(model, cepstra)[:, 0])
+    return R.level_weights(model, e, n_out)
+
+
+def apply_level(model: AvmModel, a: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``a + w * (pose - a)`` in float32 (after :func:`apply_gates`)."""
+    pose = _f32(model.gates.poses[model.level.pose])
+    a = _f32(a)
+    return (a + w[:, None] * (pose[None, :] - a)).astype(F32)
+
+
 def synthesize(aam: Aam, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """libavanim/src/aam.c in float32, operation by operation: each landmark
     coordinate from the mean adding basis[r, j] * a[j] for j in order."""
@@ -408,8 +435,12 @@ def run(model: AvmModel, signal: np.ndarray, rate: int | None = None, schedule: 
         raise ValueError(f"unknown schedule {schedule!r}")
     avg = overlap_average(preds, n_out)
     aam = avg[:, :conf.n_aam]
+    level_w = None
     if model.gates is not None:
         aam = apply_gates(model.gates, aam, avg[:, conf.n_aam:])
+    if model.level is not None:
+        level_w = level_weights(model, np.asarray(cepstra)[:n_frames], n_out)
+        aam = apply_level(model, aam, level_w)
     landmarks, controls = synthesize(model.aam, aam)
     time_s = np.arange(n_out) * conf.stride * conf.hop / conf.sample_rate
-    return R.Frames(time_s, aam, landmarks, controls)
+    return R.Frames(time_s, aam, landmarks, controls, level_w=level_w)

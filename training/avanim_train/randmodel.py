@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .avm import ACT_LINEAR, ACT_RELU, Aam, AvmModel, Conf, Control, DenseLayer, Gates, LstmLayer, quantize
+from .avm import (ACT_LINEAR, ACT_RELU, Aam, AvmModel, Conf, Control, DenseLayer, Gates, Levl, LstmLayer,
+                  quantize)
 from .reference import mfcc, run
 
-__all__ = ["random_model", "mean_face", "training_like_signal", "FACE_CONTROLS"]
+__all__ = ["random_model", "mean_face", "training_like_signal", "loud_quiet_signal", "FACE_CONTROLS"]
 
 N_LANDMARKS = 34
 
@@ -83,6 +84,21 @@ def training_like_signal(sample_rate: int, seconds: float = 3.0, seed: int = 0) 
     return x.astype(np.float32)
 
 
+#: (seconds, gain in dB) of :func:`loud_quiet_signal`'s stretches
+LOUD_QUIET = ((1.5, 0.0), (0.75, -12.0), (1.0, -40.0), (0.5, 0.0))
+
+
+def loud_quiet_signal(sample_rate: int, seed: int = 0,
+                      stretches: tuple[tuple[float, float], ...] = LOUD_QUIET) -> np.ndarray:
+    """A test signal for the level gate (section LEVL): stretches of
+    speech-like noise (:func:`training_like_signal`: voiced, noisy, near
+    silence) each scaled by its gain, by default loud, 12 dB down (the
+    shipped gate ramps there), 40 dB down (it rests) and loud again."""
+    parts = [training_like_signal(sample_rate, seconds=sec, seed=seed + k).astype(np.float64)
+             * 10.0 ** (db / 20.0) for k, (sec, db) in enumerate(stretches)]
+    return np.concatenate(parts).astype(np.float32)
+
+
 def _uniform(rng: np.random.Generator, bound: float, shape: tuple[int, ...]) -> np.ndarray:
     return rng.uniform(-bound, bound, size=shape).astype(np.float32)
 
@@ -105,13 +121,18 @@ def _dense(rng: np.random.Generator, n_in: int, n_out: int, activation: int, gai
 def random_model(hidden1: int, hidden2: int, dense: int, n_aam: int = 20, n_mels: int = 44,
                  window: int = 33, left: int = 16, right: int = 16, k_vb: int = 3, stride: int = 3,
                  seed: int = 0, int8: bool = False, conf: Conf | None = None,
-                 gates: int = 0) -> AvmModel:
+                 gates: int = 0, level: bool | Levl = False) -> AvmModel:
     """A random model with the given sizes (16 kHz front end of the defaults
     unless ``conf`` is given, whose window fields are then overridden).
 
     ``int8=True`` quantises every weight matrix (:func:`avm.quantize`).
     ``gates=G`` adds section GATE with G random gates, calibrated so that
     each one's probability crosses its ramp on speech-like input.
+    ``level=True`` adds section LEVL (it needs ``gates``) with the shipped
+    models' parameters (pull to pose 1, or 0 with one gate; h at most the
+    look-ahead), which rest the mouth in the quiet stretches of
+    :func:`training_like_signal` and :func:`loud_quiet_signal`; a
+    :class:`avm.Levl` gives the section as it is.
     """
     if window != left + 1 + right:
         raise ValueError(f"window {window} != left {left} + 1 + right {right}")
@@ -146,6 +167,13 @@ def random_model(hidden1: int, hidden2: int, dense: int, n_aam: int = 20, n_mels
     _calibrate_output(model, seed)
     if gates:
         _add_gates(model, rng, gates, seed)
+    if isinstance(level, Levl):
+        model.level = level
+    elif level:
+        if not gates:
+            raise ValueError("level=True: the level gate pulls to a GATE pose (give gates=G)")
+        reach = (k_vb // 2) * stride + right
+        model.level = Levl(pose=min(1, gates - 1), half=min(Levl.half, reach))
     return quantize(model) if int8 else model
 
 

@@ -21,7 +21,9 @@ Sections of docs/inference.md and where they live here:
 4. BLSTM, exact / streaming ....... :func:`lstm_run`, :func:`window_forward`,
                                     :func:`exact_predictions`,
                                     :func:`streaming_predictions`
-5. overlap average ................ :func:`overlap_average`
+5. overlap average, gates ......... :func:`overlap_average`, :func:`apply_gates`,
+   the level gate ................. :func:`level_levels`, :func:`level_peaks`,
+                                    :func:`level_weights`, :func:`apply_level`
 6. AAM synthesis .................. :func:`synthesize`
 7. end of stream (flush) .......... :func:`n_output_frames`, :func:`run`
 """
@@ -36,7 +38,7 @@ from typing import Literal
 import numpy as np
 import scipy.signal
 
-from .avm import ACT_RELU, Aam, AvmModel, Conf, DenseLayer, LstmLayer, dequantized_weights, mel_points
+from .avm import ACT_RELU, Aam, AvmModel, Conf, DenseLayer, Levl, LstmLayer, dequantized_weights, mel_points
 
 __all__ = [
     "DECIM_TAPS",
@@ -64,6 +66,11 @@ __all__ = [
     "exact_predictions",
     "streaming_predictions",
     "overlap_average",
+    "apply_gates",
+    "level_levels",
+    "level_peaks",
+    "level_weights",
+    "apply_level",
     "synthesize",
     "n_output_frames",
     "Frames",
@@ -490,6 +497,72 @@ def apply_gates(a: np.ndarray, logits: np.ndarray, poses: np.ndarray, lo: np.nda
     return a
 
 
+F32 = np.float32
+
+
+def level_levels(model: AvmModel, z0: np.ndarray) -> np.ndarray:
+    """The level gate's ``e_i = z_i,0 * k`` (float32, dB plus a constant) of
+    MFCC frames 0, 1, ... from their normalised first cepstrum ``z0`` (taken
+    as float32, as the C core's features are): section LEVL's scale ``k``
+    (:meth:`avanim_train.avm.Levl.k`) from NORM's first inverse std."""
+    k = Levl.k(model.conf.n_mels, float(model.norm_inv_std[0]))
+    return (np.asarray(z0, F32) * k).astype(F32)
+
+
+def level_peaks(level: Levl, e: np.ndarray) -> np.ndarray:
+    """The running peak ``P_i`` of levels ``e`` (float32, in the text's
+    order): ``P_0 = e_0``; it climbs to ``e_i`` by at most ``rise``, else
+    falls by ``decay`` but not below ``e_i``."""
+    rise, decay = F32(level.rise), F32(level.decay)
+    p = np.empty(len(e), F32)
+    for i, ei in enumerate(np.asarray(e, F32)):
+        if i == 0:
+            p[i] = ei
+        elif ei > p[i - 1]:
+            u = F32(p[i - 1] + rise)
+            p[i] = ei if ei < u else u
+        else:
+            u = F32(p[i - 1] - decay)
+            p[i] = u if u > ei else ei
+    return p
+
+
+def level_weights(model: AvmModel, e: np.ndarray, n_out: int, lo: float | None = None,
+                  hi: float | None = None) -> np.ndarray:
+    """The level gate's pull ``w`` (n_out,) float32 of output frames 0 ..
+    n_out-1 from the levels ``e`` of MFCC frames 0 .. (n_out-1)*s + D (D =
+    (K_VB/2)*s + R: the newest frame when the last one is emitted): ``m`` =
+    max of e over c-h .. c+h (c = n*s, from frame 0), ``q = P_N - m`` with
+    N = c + D, ``w = clip((q - lo) / (hi - lo), 0, 1)``, a NaN giving 0.
+    ``lo``/``hi`` default to the file's (a caller's run-time values)."""
+    conf, level = model.conf, model.level
+    s, h = conf.stride, level.half
+    reach = (conf.k_vb // 2) * s + conf.right
+    e = np.asarray(e, F32)
+    if len(e) < (n_out - 1) * s + reach + 1:
+        raise ValueError(f"{len(e)} levels; frames 0 .. {n_out - 1} need {(n_out - 1) * s + reach + 1}")
+    p = level_peaks(level, e)
+    lo32 = F32(level.lo if lo is None else lo)
+    hi32 = F32(level.hi if hi is None else hi)
+    w = np.empty(n_out, F32)
+    for n in range(n_out):
+        c = n * s
+        top = e[max(0, c - h):c + h + 1].max()
+        q = F32(p[c + reach] - top)
+        v = F32(F32(q - lo32) / F32(hi32 - lo32))
+        v = v if v > F32(0.0) else F32(0.0)
+        w[n] = v if v < F32(1.0) else F32(1.0)
+    return w
+
+
+def apply_level(a: np.ndarray, w: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """The level gate's pull on the gated frames ``a`` (n, D_V), in their
+    dtype: ``a + w * (pose - a)``."""
+    a = np.asarray(a)
+    dt = a.dtype.type
+    return a + np.asarray(w).astype(dt)[:, None] * (np.asarray(pose).astype(dt)[None, :] - a)
+
+
 # ------------------------------------------------------- 6. AAM synthesis
 
 
@@ -521,6 +594,7 @@ class Frames:
     landmarks: np.ndarray  # (n_out, 2*NL)
     controls: np.ndarray   # (n_out, 3)
     gate_logits: np.ndarray | None = None  # (n_out, G) averaged logits (section GATE)
+    level_w: np.ndarray | None = None      # (n_out,) the level gate's pull w (section LEVL)
 
     def __len__(self) -> int:
         return len(self.time_s)
@@ -566,11 +640,14 @@ def run(model: AvmModel, signal: np.ndarray, rate: int | None = None,
     else:
         raise ValueError(f"unknown schedule {schedule!r}")
     avg = overlap_average(preds, n_out)
-    aam, logits = avg[:, :conf.n_aam], None
+    aam, logits, level_w = avg[:, :conf.n_aam], None, None
     if model.gates is not None:
         logits = avg[:, conf.n_aam:]
         g = model.gates
         aam = apply_gates(aam, logits, g.poses, g.lo, g.hi)
+    if model.level is not None:  # after the gates, from the float features of frames 0 .. n_frames-1
+        level_w = level_weights(model, level_levels(model, table[offset:, 0]), n_out)
+        aam = apply_level(aam, level_w, model.gates.poses[model.level.pose])
     landmarks, controls = synthesize(model.aam, aam)
     time_s = (np.arange(n_out) * conf.stride * conf.hop / conf.sample_rate).astype(dtype)
-    return Frames(time_s, aam, landmarks, controls, logits)
+    return Frames(time_s, aam, landmarks, controls, logits, level_w)

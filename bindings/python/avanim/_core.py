@@ -27,7 +27,7 @@ except ImportError as exc:  # pragma: no cover - only without a build
     ) from exc
 
 __all__ = ["ffi", "lib", "check", "strerror", "aligned_empty", "CModel", "CAnimator", "CMfcc",
-           "FRAME_DTYPE", "SCHEDULES", "ramp_error", "gate_index", "ramp_value"]
+           "FRAME_DTYPE", "SCHEDULES", "ramp_error", "gate_index", "ramp_value", "level_error"]
 
 ALIGN = int(lib.AVANIM_ALIGN)
 SCHEDULES = {"streaming": lib.AVANIM_SCHEDULE_STREAMING, "exact": lib.AVANIM_SCHEDULE_EXACT}
@@ -54,6 +54,14 @@ def ramp_error(code: int, what: str, n_gates: int) -> AvanimError:
     model allows."""
     why = (f"this model has {n_gates} gate(s), 0 .. {n_gates - 1}" if n_gates
            else "this model has no gate heads") + "; a ramp needs 0 <= lo < hi <= 1"
+    return AvanimError(int(code), f"{what}: {strerror(code)} ({why})")
+
+
+def level_error(code: int, what: str, has_level: bool) -> AvanimError:
+    """The AvanimError of a refused level gate call: strerror, then what the
+    model allows."""
+    why = ("lo and hi need 0 <= lo < hi, both finite" if has_level
+           else "this model has no level gate (section LEVL)")
     return AvanimError(int(code), f"{what}: {strerror(code)} ({why})")
 
 
@@ -108,7 +116,7 @@ FRAME_DTYPE = _frame_dtype()
 _INFO_FIELDS = ("sample_rate", "frame_len", "hop", "n_mels", "n_ceps", "window", "left", "right",
                 "k_vb", "stride", "hidden1", "hidden2", "dense", "n_aam", "n_landmarks", "int8",
                 "frame_rate", "lookahead_ms", "weights_bytes", "macs_per_frame_exact",
-                "macs_per_frame_streaming", "n_gates")
+                "macs_per_frame_streaming", "n_gates", "level_gate")
 
 
 class CModel:
@@ -198,6 +206,24 @@ class CAnimator:
         code = lib.avanim_animator_get_gate_ramp(self.ptr, g, lo, hi)
         if code:
             raise ramp_error(code, what, n)
+        return float(lo[0]), float(hi[0])
+
+    def set_level_gate(self, lo: float, hi: float) -> None:
+        """avanim_animator_set_level_gate: the level gate's lo and hi (dB
+        below the running peak) for every frame written after the call
+        (stored as float32; reset keeps them)."""
+        what = f"set_level_gate({lo!r}, {hi!r})"
+        code = lib.avanim_animator_set_level_gate(self.ptr, ramp_value("lo", lo, what),
+                                                  ramp_value("hi", hi, what))
+        if code:
+            raise level_error(code, what, bool(self.model.info["level_gate"]))
+
+    def level_gate(self) -> tuple[float, float]:
+        """avanim_animator_get_level_gate: (lo, hi) in force."""
+        lo, hi = ffi.new("float *"), ffi.new("float *")
+        code = lib.avanim_animator_get_level_gate(self.ptr, lo, hi)
+        if code:
+            raise level_error(code, "level_gate()", bool(self.model.info["level_gate"]))
         return float(lo[0]), float(hi[0])
 
     def process(self, pcm: np.ndarray) -> np.ndarray:

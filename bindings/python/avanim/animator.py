@@ -119,7 +119,8 @@ class Animator:
     by its window, so a smaller value than :attr:`model_lookahead_ms` is
     refused. ``backend``: "c" (the core) or "onnx" (onnxruntime on the float
     export ``<model>.onnx``, or ``onnx_model=PATH``). ``gate_ramps``:
-    ``{gate: (lo, hi)}``, :meth:`set_gate_ramp` for each at construction.
+    ``{gate: (lo, hi)}``, :meth:`set_gate_ramp` for each at construction;
+    ``level_gate``: ``(lo, hi)``, :meth:`set_level_gate` at construction.
 
     ``process(samples, sample_rate)`` takes any number of samples; the
     first call after construction or :meth:`reset` fixes the input rate
@@ -138,7 +139,8 @@ class Animator:
     def __init__(self, model: ModelSource = None, schedule: Schedule | None = None,
                  lookahead_ms: float | None = None, backend: Backend = "c",
                  onnx_model: str | os.PathLike | None = None,
-                 gate_ramps: Mapping[int, tuple[float, float]] | None = None):
+                 gate_ramps: Mapping[int, tuple[float, float]] | None = None,
+                 level_gate: tuple[float, float] | None = None):
         if backend not in ("c", "onnx"):
             raise ValueError(f"backend must be 'c' or 'onnx', not {backend!r}")
         if schedule is None:
@@ -186,6 +188,12 @@ class Animator:
         self._stream_owner: int | None = None  # thread iterating stream_file
         for gate, (lo, hi) in dict(gate_ramps or {}).items():
             self.set_gate_ramp(gate, lo, hi)
+        if level_gate is not None:
+            try:
+                lo, hi = level_gate
+            except (TypeError, ValueError):
+                raise TypeError(f"level_gate must be a pair (lo, hi), not {level_gate!r}") from None
+            self.set_level_gate(lo, hi)
 
     # ------------------------------------------------------------ properties
 
@@ -231,6 +239,8 @@ class Animator:
                 for other in self._c.values():  # the ramps set so far (any one holds them all)
                     for g in range(int(self.model.c.info["n_gates"])):
                         anim.set_gate_ramp(g, *other.gate_ramp(g))
+                    if self.model.c.info["level_gate"]:
+                        anim.set_level_gate(*other.level_gate())
                     break
                 self._c[self._engine_rate] = anim
             else:
@@ -360,9 +370,38 @@ class Animator:
         """Gate heads of the model (section GATE): 0 for none."""
         return int(self.model.c.info["n_gates"])
 
+    def set_level_gate(self, lo: float, hi: float) -> None:
+        """The level gate's ramp (section LEVL, docs/inference.md section 5):
+        a frame whose loudest level is q dB below the running peak of the
+        audio's own level is pulled to the rest pose by clip((q - lo) / (hi -
+        lo), 0, 1). A higher ``lo`` rests only in deeper quiet; a ``lo`` of
+        1000 dB switches the gate off. Holds for every frame returned after
+        the call and is kept by :meth:`reset`; stored as float32; the model's
+        own values are the default. Refused with :class:`AvanimError`
+        (``AVANIM_ERR_ARG``) for a model without the level gate or unless
+        0 <= lo < hi, both finite (NaN, infinities); TypeError for values
+        that are not numbers. A refused call changes nothing."""
+        with self._lock:
+            self._check_open()
+            engines = self._gate_engines()
+            engines[0].set_level_gate(lo, hi)  # a refusal raises here, before any change
+            for e in engines[1:]:
+                e.set_level_gate(lo, hi)
+
+    @property
+    def level_gate(self) -> tuple[float, float] | None:
+        """(lo, hi) of the level gate in force (dB; the model's, or what
+        :meth:`set_level_gate` set), or None for a model without it."""
+        with self._lock:
+            self._check_open()
+            if not self.model.c.info["level_gate"]:
+                return None
+            return self._gate_engines()[0].level_gate()
+
     def reset(self) -> None:
         """Forget the stream: the next process() starts a new one (at any rate).
-        Gate ramps set with :meth:`set_gate_ramp` stay."""
+        Gate ramps set with :meth:`set_gate_ramp` and the level gate's
+        :meth:`set_level_gate` stay."""
         with self._lock:
             self._check_open()
             self._rate = None

@@ -151,6 +151,17 @@ def _gate_ramps(args: argparse.Namespace) -> dict[int, tuple[float, float]]:
     return ramps
 
 
+def _level_gate(text: str) -> tuple[float, float]:
+    """``LO,HI`` of --level-gate: two numbers (the core checks them against
+    the model: Animator.set_level_gate)."""
+    try:
+        lo, hi = text.split(",")
+        return float(lo), float(hi)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not LO,HI (dB below the running peak, 0 <= LO < HI): {text!r}") from None
+
+
 class Status:
     """What ``animate`` says on stderr while it works.
 
@@ -275,7 +286,7 @@ def _animate_batch(args: argparse.Namespace, opts: dict, status: Status) -> int:
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     n_jobs = args.jobs or max(1, cpus)
     anim_kwargs = {"model": args.model, "schedule": args.schedule, "backend": args.backend,
-                   "onnx_model": args.onnx, "gate_ramps": _gate_ramps(args)}
+                   "onnx_model": args.onnx, "gate_ramps": _gate_ramps(args), "level_gate": args.level_gate}
     status.start(str(out), len(jobs), "file", "animating")
 
     def progress(done: int, total: int, src: str) -> None:
@@ -331,7 +342,7 @@ def _animate_one(args: argparse.Namespace, opts: dict, status: Status) -> int:
     to_stdout = any(p == "-" for _, p in exports) or any(
         is_special(output_path(p)) and _file_id(p) == _file_id("/dev/stdout") for _, p in wanted)
     anim = Animator(args.model, schedule=args.schedule, backend=args.backend, onnx_model=args.onnx,
-                    gate_ramps=_gate_ramps(args))
+                    gate_ramps=_gate_ramps(args), level_gate=args.level_gate)
     with AudioReader(src) as reader:  # fail early on a bad input, before any output exists
         duration, rate, channels = reader.duration_s, reader.sample_rate, reader.channels
         short = reader.truncation()
@@ -472,9 +483,10 @@ def _is_broken_pipe(exc: BaseException) -> bool:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from .model import info
+    from .model import load_model
 
-    d = info(args.model)
+    model = load_model(args.model)
+    d = model.info()
     if args.json:
         print(json.dumps(d, indent=2))
         return 0
@@ -491,6 +503,10 @@ def _info(args: argparse.Namespace) -> int:
     print(f"face           {d['n_aam']} AAM parameters, {d['n_landmarks']} landmarks")
     if d["n_gates"]:
         print(f"gates          {d['n_gates']} (section GATE: lips shut, at rest)")
+    if d["level_gate"]:
+        lv = model.sections.level
+        print(f"level gate     pose {lv.pose}, h {lv.half}, decay {lv.decay:g} dB, rise {lv.rise:g} dB, "
+              f"lo {lv.lo:g} dB, hi {lv.hi:g} dB (section LEVL)")
     print(f"sizes          file {d['model_bytes']} B, weights {d['weights_bytes']} B, "
           f"animator state {d['state_bytes']} B")
     print(f"cost           {d['macs_per_frame_streaming']} MACs/frame streaming, "
@@ -558,6 +574,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the ramp of gate head G (0: lips shut, 1: at rest in the shipped models) instead of "
                         "the model's: it pulls from probability LO, fully at HI (0 <= LO < HI <= 1); "
                         "repeat for each gate")
+    a.add_argument("--level-gate", type=_level_gate, default=None, metavar="LO,HI",
+                   help="the level gate's ramp (section LEVL) instead of the model's: the mouth starts to rest "
+                        "LO dB below the running peak of the audio's level and is at rest HI dB below it "
+                        "(0 <= LO < HI; LO 1000 switches it off)")
     a.add_argument("--face", help="appearance model .face.npz (default: <model>.face.npz if present)")
     a.add_argument("--strict", action="store_true",
                    help="a file that ends before its header says (truncated) is an error, not a warning")

@@ -4,7 +4,8 @@ the Python side needs.
 The C parser checks the whole file (magic, version, sizes, CRC...) before
 anything here reads it; :func:`read_sections` then takes from the validated
 bytes only what rendering and the onnxruntime backend need: ``CONF``, the
-feature normalisation ``NORM``, the shape model ``AAMS`` and ``META``
+feature normalisation ``NORM``, the shape model ``AAMS``, the gates' poses
+and ramps (``GATE``), the level gate (``LEVL``) and ``META``
 (docs/model-format.md).
 """
 
@@ -23,8 +24,8 @@ import numpy as np
 from ._core import CModel, lib, strerror
 from .errors import AvanimError, ModelNotFoundError
 
-__all__ = ["Model", "ModelSections", "Control", "load_model", "default_model_path", "read_sections",
-           "info", "ModelSource"]
+__all__ = ["Model", "ModelSections", "Control", "LevelGate", "load_model", "default_model_path",
+           "read_sections", "info", "ModelSource"]
 
 ModelSource = Union[str, os.PathLike, bytes, bytearray, memoryview, "Model", None]
 
@@ -113,6 +114,22 @@ class Control:
 
 
 @dataclass(frozen=True)
+class LevelGate:
+    """Section ``LEVL``: the level gate (docs/inference.md section 5), a pull
+    to GATE pose ``pose`` by clip((q - lo) / (hi - lo), 0, 1) where the
+    frame's loudest level over ``half`` MFCC frames each side is q dB below
+    the running peak (which climbs at most ``rise`` and falls ``decay`` dB a
+    frame). The floats are the file's float32 values."""
+
+    pose: int
+    half: int
+    decay: float
+    rise: float
+    lo: float
+    hi: float
+
+
+@dataclass(frozen=True)
 class ModelSections:
     """What the Python side reads from an .avm."""
 
@@ -125,6 +142,8 @@ class ModelSections:
     meta_text: str | None
     #: section GATE: (poses (G, D_V), lo (G,), hi (G,)) float32, or None
     gates: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    #: section LEVL, or None
+    level: LevelGate | None = None
 
 
 def _table(blob: bytes) -> dict[str, tuple[int, int]]:
@@ -137,7 +156,8 @@ def _table(blob: bytes) -> dict[str, tuple[int, int]]:
 
 
 def read_sections(blob: bytes) -> ModelSections:
-    """CONF, NORM, AAMS and META of an .avm that the C core has accepted."""
+    """CONF, NORM, AAMS, GATE's poses and ramps, LEVL and META of an .avm
+    that the C core has accepted."""
     table = _table(blob)
     off, _ = table["CONF"]
     conf = dict(zip(_CONF_FIELDS, struct.unpack_from(_CONF_FORMAT, blob, off)))
@@ -173,7 +193,11 @@ def read_sections(blob: bytes) -> ModelSections:
         lo = np.frombuffer(blob, "<f4", G, at).copy()
         hi = np.frombuffer(blob, "<f4", G, at + _align16(4 * G)).copy()
         gates = (poses, lo, hi)
-    return ModelSections(conf, mean, inv_std, shape_mean, basis, controls, meta, gates)
+    level = None
+    if "LEVL" in table:
+        loff, _ = table["LEVL"]
+        level = LevelGate(*struct.unpack_from("<2I4f", blob, loff))
+    return ModelSections(conf, mean, inv_std, shape_mean, basis, controls, meta, gates, level)
 
 
 def default_model_path() -> Path:
@@ -260,6 +284,7 @@ def _info_dict(m: Model) -> dict[str, Any]:
         "macs_per_frame_exact": ci["macs_per_frame_exact"],
         "macs_per_frame_streaming": ci["macs_per_frame_streaming"],
         "n_gates": ci["n_gates"],
+        "level_gate": bool(ci["level_gate"]),
         "controls": [{"p": c.p, "q": c.q, "lo": c.lo, "hi": c.hi} for c in m.sections.controls],
         "onnx": str(m.companion("onnx")) if m.companion("onnx") else None,
         "face": str(m.companion("face.npz")) if m.companion("face.npz") else None,

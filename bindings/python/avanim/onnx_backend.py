@@ -8,9 +8,10 @@ K_VB AAM vectors [1, K_VB, D_V] out. This module does the rest of
 sections 3-7 around it: windows w = -(K_VB/2), -(K_VB/2)+1, ... centred on
 MFCC frame w*s (silence vector before the signal), each run once MFCC frame
 w*s + R exists; the overlap average of the K_VB predictions of each output
-frame; the end-of-stream zeros; and the AAM synthesis of landmarks and
-controls from the model's AAMS section. It exists to check the C core
-against an independent runtime, not to replace it.
+frame; the gates (section GATE) and the level gate (section LEVL, from
+the front end's features); the end-of-stream zeros; and the AAM synthesis
+of landmarks and controls from the model's AAMS section. It exists to check
+the C core against an independent runtime, not to replace it.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._core import CMfcc, gate_index, lib, ramp_error, ramp_value
+from ._core import CMfcc, gate_index, level_error, lib, ramp_error, ramp_value
 from ._optional import optional_import
 from .frames import Frames
 from .model import Model
@@ -263,6 +264,90 @@ def apply_gates(gates: tuple[np.ndarray, np.ndarray, np.ndarray], aam: np.ndarra
     return a
 
 
+F32 = np.float32
+
+#: 10 / ln 10: dB per unit of mean log mel energy (docs/inference.md section 5)
+DB_PER_NEPER = 4.342944819032518
+
+
+def level_scale(n_mels: int, inv_std_0: float) -> np.float32:
+    """The level gate's ``k``: ``(float)(4.342944819032518 / (sqrt((double)M)
+    * (double)inv_std_0))``, in double and rounded once."""
+    return F32(DB_PER_NEPER / (np.sqrt(float(n_mels)) * float(F32(inv_std_0))))
+
+
+class LevelTracker:
+    """The level gate of docs/inference.md section 5 in float32, one numpy
+    float32 operation per operation of the text and in its order: per MFCC
+    frame i the level ``e_i = z_i,0 * k`` and the running peak ``P_i``; per
+    output frame n (centre c = n*s) the pull ``w`` from ``q = P_N - max(e_j,
+    j = max(0, c-h) .. c+h)``, N = c + (K_VB/2)*s + R. Keeps the levels and
+    peaks of the frames a later output frame still reads."""
+
+    def __init__(self, level, k: np.float32, stride: int, reach: int):
+        self.k, self.stride, self.reach = F32(k), stride, reach
+        self.half = int(level.half)
+        self.decay, self.rise = F32(level.decay), F32(level.rise)
+        self.reset()
+
+    def reset(self) -> None:
+        self._e = np.zeros(0, F32)  # levels of MFCC frames self._start ..
+        self._p = np.zeros(0, F32)  # peaks of the same frames
+        self._start = 0
+        self._n = 0                 # MFCC frames seen
+        self._peak = F32(0.0)       # the newest frame's peak
+
+    def push(self, feats: np.ndarray) -> None:
+        """The normalised features (k, C) of the next MFCC frames."""
+        if not len(feats):
+            return
+        e = (np.asarray(feats, F32)[:, 0] * self.k).astype(F32)
+        p = np.empty(len(e), F32)
+        prev = self._peak
+        for i, ei in enumerate(e):
+            if self._n + i == 0:
+                prev = ei
+            elif ei > prev:
+                u = F32(prev + self.rise)
+                prev = ei if ei < u else u
+            else:
+                u = F32(prev - self.decay)
+                prev = u if u > ei else ei
+            p[i] = prev
+        self._peak = prev
+        self._e = np.concatenate([self._e, e])
+        self._p = np.concatenate([self._p, p])
+        self._n += len(e)
+
+    def weights(self, frames: np.ndarray, lo: np.float32, hi: np.float32) -> np.ndarray:
+        """w (float32) of output frames ``frames`` (each emitted, so MFCC
+        frame N of each exists)."""
+        out = np.empty(len(frames), F32)
+        for k, n in enumerate(frames):
+            c = int(n) * self.stride
+            top = self._e[max(0, c - self.half) - self._start:c + self.half + 1 - self._start].max()
+            q = F32(self._p[c + self.reach - self._start] - top)
+            w = F32(F32(q - lo) / F32(hi - lo))
+            w = w if w > F32(0.0) else F32(0.0)  # a NaN goes to 0
+            out[k] = w if w < F32(1.0) else F32(1.0)
+        return out
+
+    def forget_before(self, n: int) -> None:
+        """Drop what no output frame from ``n`` on reads."""
+        drop = min(max(0, n * self.stride - self.half - self._start), len(self._e))
+        if drop:
+            self._e, self._p = self._e[drop:], self._p[drop:]
+            self._start += drop
+
+
+def apply_level(pose: np.ndarray, aam: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``a + w * (pose - a)`` on the gated AAM vectors (n, D_V), in float64
+    as :func:`apply_gates` (w is the float32 of :class:`LevelTracker`), so
+    that w = 0 leaves the frames as they are."""
+    a = np.asarray(aam, np.float64)
+    return a + w.astype(np.float64)[:, None] * (np.asarray(pose, np.float64)[None, :] - a)
+
+
 class OnnxEngine:
     """Model-rate float samples in, :class:`Frames` out (exact schedule)."""
 
@@ -278,6 +363,15 @@ class OnnxEngine:
         # the ramps in force (float32): the file's, then set_gate_ramp's; reset keeps them
         self._ramp_lo = None if self.gates is None else self.gates[1].astype(np.float32).copy()
         self._ramp_hi = None if self.gates is None else self.gates[2].astype(np.float32).copy()
+        # the level gate (section LEVL): its lo and hi in force, as the ramps
+        self.level = model.sections.level
+        self._level_lo = None if self.level is None else F32(self.level.lo)
+        self._level_hi = None if self.level is None else F32(self.level.hi)
+        self._tracker = None
+        if self.level is not None:
+            k = level_scale(int(conf["n_mels"]), float(model.sections.norm_inv_std[0]))
+            reach = (self.k_vb // 2) * self.stride + self.right
+            self._tracker = LevelTracker(self.level, k, self.stride, reach)
         self.sr = int(conf["sample_rate"])
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = 1
@@ -306,6 +400,8 @@ class OnnxEngine:
         self._next_window = -(self.k_vb // 2)
         self._acc: dict[int, np.ndarray] = {}  # output frame -> sum of predictions so far
         self._next_out = 0
+        if self._tracker is not None:
+            self._tracker.reset()
 
     def set_gate_ramp(self, gate: int, lo: float, hi: float) -> None:
         """The C animator's avanim_animator_set_gate_ramp, here: the ramp of
@@ -329,6 +425,25 @@ class OnnxEngine:
         if g >= self.n_gates:
             raise ramp_error(int(lib.AVANIM_ERR_ARG), what, self.n_gates)
         return float(self._ramp_lo[g]), float(self._ramp_hi[g])
+
+    def set_level_gate(self, lo: float, hi: float) -> None:
+        """avanim_animator_set_level_gate, here: the level gate's lo and hi
+        (float32) for every frame emitted after the call, kept by reset;
+        refused with the same AvanimError (AVANIM_ERR_ARG) by the same rule:
+        a model with LEVL, 0 <= lo < hi, both finite, on the float32 values."""
+        what = f"set_level_gate({lo!r}, {hi!r})"
+        lo32 = F32(ramp_value("lo", lo, what))
+        hi32 = F32(ramp_value("hi", hi, what))
+        if not (self.level is not None and np.isfinite(lo32) and np.isfinite(hi32)
+                and F32(0.0) <= lo32 < hi32):
+            raise level_error(int(lib.AVANIM_ERR_ARG), what, self.level is not None)
+        self._level_lo, self._level_hi = lo32, hi32
+
+    def level_gate(self) -> tuple[float, float]:
+        """(lo, hi) of the level gate in force."""
+        if self.level is None:
+            raise level_error(int(lib.AVANIM_ERR_ARG), "level_gate()", False)
+        return float(self._level_lo), float(self._level_hi)
 
     def _frame_rows(self, first: int, last: int) -> np.ndarray:
         """Features of MFCC frames first .. last (silence for negative ones)."""
@@ -380,8 +495,12 @@ class OnnxEngine:
         if self.gates is not None:
             aam = apply_gates((self.gates[0], self._ramp_lo, self._ramp_hi), aam[:, :self.n_aam],
                               aam[:, self.n_aam:])
-        lm, ctl = synthesize(self.model, aam)
         index = np.asarray(idx, dtype=np.int64)
+        if self._tracker is not None:  # after the gates, as the C core
+            w = self._tracker.weights(index, self._level_lo, self._level_hi)
+            aam = apply_level(self.gates[0][self.level.pose], aam, w)
+            self._tracker.forget_before(self._next_out)
+        lm, ctl = synthesize(self.model, aam)
         time_s = index * (self.stride * self.hop) / self.sr
         return Frames(index, time_s, aam.astype(np.float32), lm, ctl)
 
@@ -390,6 +509,8 @@ class OnnxEngine:
         feats = self.front.push(x)
         if len(feats):
             self._feats = np.concatenate([self._feats, feats])
+            if self._tracker is not None:
+                self._tracker.push(feats)
         self._run_windows()
         return self._emit()
 
