@@ -306,10 +306,13 @@ static void level_apply(const avanim_animator *a, int64_t n, float *aam)
     const avanim_model *m = a->model;
     const float *lev = cfl(a, a->lay.lev);
     const int64_t c = n * (int64_t)m->stride, h = (int64_t)m->lvl_half;
-    float top = lev[ring_slot(c + h, a->lay.lev_n)];
-    for (int64_t j = (c - h > 0 ? c - h : 0); j < c + h; j++) {
-        const float e = lev[ring_slot(j, a->lay.lev_n)];
-        top = e > top ? e : top;
+    const int64_t first = c - h > 0 ? c - h : 0;
+    /* one 64-bit modulo (a library call on 32-bit cores), then steps */
+    uint32_t k = ring_slot(first, a->lay.lev_n);
+    float top = lev[k];
+    for (int64_t j = first + 1; j <= c + h; j++) {
+        k = k + 1u == a->lay.lev_n ? 0u : k + 1u;
+        top = lev[k] > top ? lev[k] : top;
     }
     const float q = a->level_peak - top;
     float w = (q - a->level_lo) / (a->level_hi - a->level_lo);
