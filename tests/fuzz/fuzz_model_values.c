@@ -2,7 +2,7 @@
  * libFuzzer target for corrupt values under a valid CRC (issue 13): the
  * structure of a small valid model is kept, the fuzzer's patches rewrite the
  * 4-byte words of its sections (weights, scales, normalisation, shape,
- * control ranges), the CRC is recomputed so the parser cannot stop at the
+ * control ranges, gate heads, the level gate), the CRC is recomputed so the parser cannot stop at the
  * checksum, and a model that still parses is run through the animator. Every
  * frame it hands back must be finite; any other outcome must be a known
  * error code. A non-finite frame or an unknown code aborts.
@@ -51,6 +51,14 @@ static void setup(void)
     s.h1 = s.h2 = 2;
     s.dense = 3;
     s.n_aam = 2;
+    s.gates = 2; /* the gate heads (GATE) and the level gate (LEVL) too */
+    s.levl = 1;
+    s.levl_pose = 1;
+    s.levl_half = 5;
+    s.levl_decay = 0.01f;
+    s.levl_rise = 2.0f;
+    s.levl_lo = 10.0f;
+    s.levl_hi = 15.0f;
     tb_build(&base[0], &s);
     s.dtype = s.l1_dtype = 1;
     tb_build(&base[1], &s);
