@@ -46,3 +46,23 @@ def test_audit_pools_by_phone_and_place():
     assert list(a["by_phone"]) == ["T", "N"]                          # most segments first
     assert a["rest"]["inner"] == (0.0, 2) and a["rest"]["lead"] == (1.0, 1)
     assert a["rest"]["quiet"] == (pytest.approx(2 / 3), 3) and a["rest"]["loud"] == (0.0, 1)
+
+
+def test_level_figure_refuses_a_model_without_the_level_gate(tmp_path):
+    """--level-figure draws section LEVL; a file without it is a clear error,
+    before any utterance is read or anything is written."""
+    import dataclasses
+    from pathlib import Path
+
+    from avanim_train.avm import read_avm, write_avm
+    from avanim_train.gateaudit import level_figure
+
+    root = Path(__file__).resolve().parents[2]
+    m = read_avm((root / "models" / "default.avm").read_bytes())
+    assert m.level is not None  # the shipped default carries it
+    plain = tmp_path / "plain.avm"
+    plain.write_bytes(write_avm(dataclasses.replace(m, level=None)))
+    out = tmp_path / "fig.png"
+    with pytest.raises(ValueError, match="no section LEVL"):
+        level_figure(plain, out)
+    assert not out.exists()

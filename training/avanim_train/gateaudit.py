@@ -12,6 +12,11 @@ babble: a closure head that fires on /t d n k/ shows here, and it is what
 costs r. For every pause that :func:`metrics.rest_hits` counts: where it is
 (the utterance's first or last segment, or inside) and whether its audio is
 quiet (:func:`metrics.quiet_silences`), with the share that rests shut in each.
+
+``--level-figure PNG`` draws the level gate (section LEVL, session 8) at work
+on one validation utterance: the frame levels and the running peak, the pull
+w, and mouth_open with the gate and without it (the first clean utterance,
+by id, where the gate turns a pause that did not rest into one that does).
 """
 from __future__ import annotations
 
@@ -103,6 +108,88 @@ def run(models: list[tuple[Path, str]], split: str = "val") -> dict:
     return out
 
 
+def level_figure(path: Path, out: Path, split: str = "val") -> Path:
+    """The level gate of model ``path`` on one utterance of ``split`` (see the
+    module's text): levels e and peak P (dB), the pull w, mouth_open with and
+    without the gate (lo = 1000 dB switches it off), pauses and /p b m/
+    shaded. The series are the references' (reference.level_levels,
+    level_peaks, level_weights) on the core's own features."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import avanim
+    from avanim.mfcc import Mfcc
+
+    from . import realeval, reference
+    from .avm import read_avm
+
+    avm = read_avm(Path(path).read_bytes())
+    if avm.level is None:
+        raise ValueError(f"{path}: no section LEVL")
+    anim = avanim.Animator(str(path))
+    front = Mfcc(str(path))
+    pick = None
+    for u in sorted((u for u in realeval.eval_set(split, ("clean",))), key=lambda u: u.id):
+        segs = metrics.segments_seconds(u.segments)
+        x = realeval.load_signal(u)
+        anim.reset()
+        anim.set_level_gate(float(avm.level.lo), float(avm.level.hi))
+        on = anim.animate(x.astype(np.float32), 16000)
+        anim.set_level_gate(1000.0, 1001.0)
+        anim.reset()
+        off = anim.animate(x.astype(np.float32), 16000)
+        L = metrics.vowel_level(off.time_s, off.mouth_open, segs)
+        if not np.isfinite(L):
+            continue
+        gained = np.array(metrics.rest_hits(on.time_s, on.mouth_open, segs, L), bool) & ~np.array(
+            metrics.rest_hits(off.time_s, off.mouth_open, segs, L), bool)
+        if gained.any():
+            pick = (u, segs, x, on, off)
+            break
+    if pick is None:
+        raise ValueError(f"no {split} utterance where the level gate changes a pause")
+    u, segs, x, on, off = pick
+    front.reset()
+    pad = np.zeros(int(0.5 * front.sample_rate), np.float32)
+    z = np.concatenate([front.push(x.astype(np.float32)), front.push(pad)])
+    e = reference.level_levels(avm, z[:, 0])
+    P = reference.level_peaks(avm.level, e)
+    w = reference.level_weights(avm, e, len(on.time_s))
+    t_mfcc = np.arange(len(e)) * front.hop / front.sample_rate
+    fig, ax = plt.subplots(3, 1, figsize=(11, 7), sharex=True, gridspec_kw={"height_ratios": [2, 1, 2]})
+    end = on.time_s[-1] + 0.05
+    keep = t_mfcc <= end
+    ax[0].plot(t_mfcc[keep], e[keep], color="0.3", lw=1, label="level e of each MFCC frame")
+    ax[0].plot(t_mfcc[keep], P[keep], color="tab:red", lw=1.4, label="running peak P")
+    ax[0].fill_between(t_mfcc[keep], P[keep] - avm.level.hi, P[keep] - avm.level.lo, color="tab:red", alpha=0.15,
+                       label=f"P - {avm.level.hi:g} .. P - {avm.level.lo:g} dB: the pull's ramp")
+    ax[0].set_ylabel("dB (+ a constant)")
+    ax[0].legend(loc="lower right", fontsize=8)
+    ax[1].plot(on.time_s, w, color="tab:purple", lw=1.4)
+    ax[1].set_ylabel("pull w")
+    ax[1].set_ylim(-0.05, 1.05)
+    ax[2].plot(off.time_s, off.mouth_open, color="tab:blue", lw=1.2, alpha=0.7, label="without the level gate")
+    ax[2].plot(on.time_s, on.mouth_open, color="tab:green", lw=1.4, label="with it (shipped)")
+    ax[2].set_ylabel("mouth_open")
+    ax[2].set_xlabel("time (s)")
+    ax[2].legend(loc="upper right", fontsize=8)
+    for a in ax:
+        for s0, s1, p in segs:
+            if p == SIL:
+                a.axvspan(s0, s1, color="0.85", lw=0, zorder=0)
+            elif p in BILABIALS:
+                a.axvspan(s0, s1, color="gold", alpha=0.35, lw=0, zorder=0)
+    ax[0].set_title(f"the level gate of {Path(path).name} on {u.id} ({split} speaker, clean); "
+                    "grey = pause, gold = /p b m/")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def report(results: dict) -> str:
     lines = []
     for label, conds in results.items():
@@ -120,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--models", nargs="+", required=True, metavar="PATH[=LABEL]")
     ap.add_argument("--split", choices=("val", "test"), default="val")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--level-figure", type=Path, default=None, metavar="PNG",
+                    help="draw the first model's level gate on one utterance of --split, then stop")
     args = ap.parse_args(argv)
     models = []
     for spec in args.models:
@@ -127,6 +216,9 @@ def main(argv: list[str] | None = None) -> int:
         if not Path(path).is_file():
             ap.error(f"{path}: no such model file")
         models.append((Path(path), label or Path(path).name))
+    if args.level_figure:
+        print(f"wrote {level_figure(models[0][0], args.level_figure, args.split)}")
+        return 0
     res = run(models, args.split)
     if not res:
         print("gateaudit: no utterances", file=sys.stderr)
