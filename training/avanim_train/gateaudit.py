@@ -13,6 +13,10 @@ costs r. For every pause that :func:`metrics.rest_hits` counts: where it is
 (the utterance's first or last segment, or inside) and whether its audio is
 quiet (:func:`metrics.quiet_silences`), with the share that rests shut in each.
 
+``--rest-controls`` reports the controls inside the pauses (of 200 ms or
+more, 50 ms in from each end: where rest_closed looks), clean, with the
+level gate and with it switched off: the issue's "controls at rest".
+
 ``--level-figure PNG`` draws the level gate (section LEVL, session 8) at work
 on one validation utterance: the frame levels and the running peak, the pull
 w, and mouth_open with the gate and without it (the first clean utterance,
@@ -190,6 +194,41 @@ def level_figure(path: Path, out: Path, split: str = "val") -> Path:
     return out
 
 
+def rest_controls(path: Path, split: str = "val") -> dict:
+    """mouth_open and jaw_open inside the pauses of ``split``'s clean
+    utterances (pauses of at least metrics.MIN_SILENCE_S, trimmed by
+    metrics.SILENCE_TRIM_S as rest_closed does), with the model's level gate
+    and with it off (lo = 1000 dB); a model without LEVL gives one row."""
+    import avanim
+
+    from . import realeval
+
+    anim = avanim.Animator(str(path))
+    utts = realeval.eval_set(split, ("clean",))
+    rows = {"as shipped": None}
+    if anim.level_gate is not None:
+        rows["level gate off"] = (1000.0, 1001.0)
+    file_gate = anim.level_gate
+    out = {}
+    for tag, gate in rows.items():
+        mo, jo = [], []
+        for u in utts:
+            anim.reset()
+            if file_gate is not None:
+                anim.set_level_gate(*(gate or file_gate))
+            f = anim.animate(realeval.load_signal(u).astype(np.float32), 16000)
+            for s0, s1, p in metrics.segments_seconds(u.segments):
+                if p == SIL and s1 - s0 >= metrics.MIN_SILENCE_S - 1e-9:
+                    k = (f.time_s >= s0 + metrics.SILENCE_TRIM_S) & (f.time_s <= s1 - metrics.SILENCE_TRIM_S)
+                    mo.append(f.mouth_open[k])
+                    jo.append(f.jaw_open[k])
+        mo, jo = np.concatenate(mo), np.concatenate(jo)
+        out[tag] = {"frames": int(mo.size), "mouth_open_median": float(np.median(mo)),
+                    "mouth_open_mean": float(mo.mean()), "shut": float(np.mean(mo <= 0.05)),
+                    "jaw_open_median": float(np.median(jo)), "jaw_open_mean": float(jo.mean())}
+    return out
+
+
 def report(results: dict) -> str:
     lines = []
     for label, conds in results.items():
@@ -207,6 +246,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--models", nargs="+", required=True, metavar="PATH[=LABEL]")
     ap.add_argument("--split", choices=("val", "test"), default="val")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--rest-controls", action="store_true",
+                    help="the controls inside the pauses (clean), with and without the level gate, then stop")
     ap.add_argument("--level-figure", type=Path, default=None, metavar="PNG",
                     help="draw the first model's level gate on one utterance of --split, then stop")
     args = ap.parse_args(argv)
@@ -216,6 +257,13 @@ def main(argv: list[str] | None = None) -> int:
         if not Path(path).is_file():
             ap.error(f"{path}: no such model file")
         models.append((Path(path), label or Path(path).name))
+    if args.rest_controls:
+        for path, label in models:
+            for tag, r in rest_controls(path, args.split).items():
+                print(f"{label} [{args.split}, clean, {tag}]: {r['frames']} pause frames; mouth_open median "
+                      f"{r['mouth_open_median']:.3f} mean {r['mouth_open_mean']:.3f}, shut (<= 0.05) {r['shut']:.3f}; "
+                      f"jaw_open median {r['jaw_open_median']:.3f} mean {r['jaw_open_mean']:.3f}")
+        return 0
     if args.level_figure:
         print(f"wrote {level_figure(models[0][0], args.level_figure, args.split)}")
         return 0
