@@ -703,19 +703,13 @@ int avanim_animator_flush(avanim_animator *a, avanim_frame *frames, size_t max_f
     return AVANIM_OK;
 }
 
-/* The rule the parser holds LEVL's lo and hi to (model.c, parse_levl). */
-static int level_valid(float lo, float hi)
-{
-    return isfinite(lo) && isfinite(hi) && lo >= 0.0f && lo < hi && isfinite(hi - lo);
-}
-
 int avanim_animator_set_level_gate(avanim_animator *a, float lo, float hi)
 {
     if (!a)
         return AVANIM_ERR_NULL;
     if (a->magic != ANIM_MAGIC)
         return AVANIM_ERR_STATE;
-    if (!a->model->level || !level_valid(lo, hi))
+    if (!a->model->level || !av_level_range_ok(lo, hi))
         return AVANIM_ERR_ARG;
     a->level_lo = lo;
     a->level_hi = hi;

@@ -395,7 +395,7 @@ static int parse_levl(avanim_model *m, const section *s, const uint8_t *base)
         return AVANIM_ERR_MODEL_DIM;
     /* comparisons written so that a NaN fails them; hi - lo must be finite too */
     if (!(decay >= 0.0f && decay <= FLT_MAX) || !(rise > 0.0f && rise <= FLT_MAX) ||
-        !(lo >= 0.0f && lo < hi && hi <= FLT_MAX) || !(hi - lo <= FLT_MAX))
+        !av_level_range_ok(lo, hi))
         return AVANIM_ERR_MODEL_VALUE;
     /* NORM's inverse deviations are positive and finite; a tiny one (a
      * subnormal) would make k overflow */

@@ -6,6 +6,8 @@
 #ifndef AVANIM_MODEL_H
 #define AVANIM_MODEL_H
 
+#include <float.h>
+
 #include "avanim.h"
 #include "frontend.h"
 
@@ -108,6 +110,14 @@ void av_dense_run(const av_dense *d, const void *x, float *y, int32_t *scratch);
 static inline uint32_t av_lookahead_frames(const struct avanim_model *m)
 {
     return (m->k_vb / 2u) * m->stride + m->right;
+}
+
+/* The rule for the level gate's lo and hi (dB), in the file (model.c) and
+ * at run time (animator.c): 0 <= lo < hi, finite, hi - lo finite; written
+ * so that a NaN fails it. */
+static inline int av_level_range_ok(float lo, float hi)
+{
+    return lo >= 0.0f && lo < hi && hi <= FLT_MAX && hi - lo <= FLT_MAX;
 }
 
 void av_gates_apply(const struct avanim_model *m, const float *lo, const float *hi,

@@ -115,6 +115,18 @@ static tb_spec tb_default(void)
     return s;
 }
 
+/* Section LEVL at the shipped values (pipeline.LEVEL_GATE); needs gates. */
+static inline void tb_levl_shipped(tb_spec *s)
+{
+    s->levl = 1;
+    s->levl_pose = 1;
+    s->levl_half = 5;
+    s->levl_decay = 0.01f;
+    s->levl_rise = 2.0f;
+    s->levl_lo = 10.0f;
+    s->levl_hi = 15.0f;
+}
+
 static void tb_u32(tb_blob *b, uint32_t at, uint32_t v)
 {
     b->buf[at] = (uint8_t)v;

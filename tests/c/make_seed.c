@@ -43,13 +43,7 @@ int main(int argc, char **argv)
     err |= write_one(argv[1], "tiny_f32_gate.avm", &s);
     s.dtype = s.l1_dtype = 1;
     err |= write_one(argv[1], "tiny_i8_gate.avm", &s);
-    s.levl = 1; /* the level gate at the shipped values */
-    s.levl_pose = 1;
-    s.levl_half = 5;
-    s.levl_decay = 0.01f;
-    s.levl_rise = 2.0f;
-    s.levl_lo = 10.0f;
-    s.levl_hi = 15.0f;
+    tb_levl_shipped(&s); /* the level gate at the shipped values */
     err |= write_one(argv[1], "tiny_i8_levl.avm", &s);
     return err;
 }

@@ -58,13 +58,8 @@ static tb_spec levl_spec(uint32_t dtype)
     s.qact = dtype != 0;
     s.gates = 2;
     s.gate_bias_mode = -1;
-    s.levl = 1;
-    s.levl_pose = 1;
-    s.levl_half = 3;
-    s.levl_decay = 0.01f;
-    s.levl_rise = 2.0f;
-    s.levl_lo = 10.0f;
-    s.levl_hi = 15.0f;
+    tb_levl_shipped(&s);
+    s.levl_half = 3; /* of the look-ahead's 6 here */
     return s;
 }
 

@@ -52,13 +52,7 @@ static void setup(void)
     s.dense = 3;
     s.n_aam = 2;
     s.gates = 2; /* the gate heads (GATE) and the level gate (LEVL) too */
-    s.levl = 1;
-    s.levl_pose = 1;
-    s.levl_half = 5;
-    s.levl_decay = 0.01f;
-    s.levl_rise = 2.0f;
-    s.levl_lo = 10.0f;
-    s.levl_hi = 15.0f;
+    tb_levl_shipped(&s);
     tb_build(&base[0], &s);
     s.dtype = s.l1_dtype = 1;
     tb_build(&base[1], &s);

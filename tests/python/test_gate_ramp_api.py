@@ -63,6 +63,25 @@ def _same(a, b) -> bool:
             and np.array_equal(a.landmarks, b.landmarks) and np.array_equal(a.controls, b.controls))
 
 
+def check_switch_mid_stream(anim, signal, old, new, switch, margin: int = 10) -> None:
+    """Half the signal through ``anim``, ``switch(anim)``, the rest and the
+    flush: the frames before the switch are ``old``'s, every one after it
+    ``new``'s (the setting holds from the next frame on), and after reset()
+    a new stream is ``new`` whole (the setting is configuration)."""
+    head = anim.process(signal[:len(signal) // 2])
+    switch(anim)
+    tail = anim.process(signal[len(signal) // 2:])
+    rest = anim.flush()
+    n = len(head)
+    assert margin < n < len(old) - margin
+    assert _same(head, old[:n])
+    assert np.array_equal(tail.aam, new.aam[n:n + len(tail)])
+    assert np.array_equal(rest.aam, new.aam[n + len(tail):])
+    assert n + len(tail) + len(rest) == len(new)
+    anim.reset()  # a new stream keeps it
+    assert _same(anim.animate(signal), new)
+
+
 def _set_new(anim) -> None:
     for g in range(2):
         anim.set_gate_ramp(g, NEW_LO[g], NEW_HI[g])
@@ -112,19 +131,8 @@ def test_ramp_holds_from_the_next_frame(avanim_pkg: ModuleType, files, signal) -
             avanim_pkg.Animator(files["f32"], schedule="streaming") as ref_old, \
             avanim_pkg.Animator(files["f32-new"], schedule="streaming") as ref_new:
         old, new = ref_old.animate(signal), ref_new.animate(signal)
-        head = a.process(signal[:len(signal) // 2])
-        _set_new(a)
-        tail = a.process(signal[len(signal) // 2:])
-        rest = a.flush()
-        n = len(head)
-        assert 10 < n < len(old) - 10
-        assert _same(head, old[:n])
-        assert np.array_equal(tail.aam, new.aam[n:n + len(tail)])
-        assert np.array_equal(rest.aam, new.aam[n + len(tail):])
-        assert n + len(tail) + len(rest) == len(new)
-        a.reset()  # a new stream keeps the ramp
+        check_switch_mid_stream(a, signal, old, new, _set_new)
         assert a.gate_ramp(1) == ref_new.gate_ramp(1)
-        assert _same(a.animate(signal), new)
 
 
 def test_ramp_reaches_an_animator_made_later(avanim_pkg: ModuleType, files, signal) -> None:

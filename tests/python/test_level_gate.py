@@ -30,6 +30,7 @@ import numpy as np
 import pytest
 import test_package_build as _pkg
 from test_avm import table, with_crc
+from test_gate_ramp_api import check_switch_mid_stream
 
 from avanim_train import avm
 from avanim_train import reference as R
@@ -472,18 +473,8 @@ def test_set_level_gate_is_the_rewritten_file(avanim_pkg: ModuleType, files, sig
         assert a.level_gate == (10.0, 15.0) and b.level_gate == (3.0, 8.0) and p.level_gate is None
         assert np.abs(old.aam - new.aam).max() > 0.1 and np.abs(old.aam - plain.aam).max() > 0.1
         a.reset()
-        head = a.process(signal[:len(signal) // 2])
-        a.set_level_gate(3, 8)
-        tail = a.process(signal[len(signal) // 2:])
-        rest = a.flush()
-        n = len(head)
-        assert 30 < n < len(old) - 30
-        assert _same(head, old[:n])
-        assert np.array_equal(tail.aam, new.aam[n:n + len(tail)])
-        assert np.array_equal(rest.aam, new.aam[n + len(tail):])
+        check_switch_mid_stream(a, signal, old, new, lambda anim: anim.set_level_gate(3, 8), margin=30)
         assert a.level_gate == (3.0, 8.0)
-        a.reset()  # a new stream keeps it
-        assert a.level_gate == (3.0, 8.0) and _same(a.animate(signal), new)
         code = int(avanim_pkg.lib.AVANIM_ERR_ARG)
         text = avanim_pkg._core.strerror(code)
         for lo, hi in BAD:
