@@ -16,6 +16,13 @@ two steps run in two environments:
     .venv/bin/python tools/s1_lips_r.py ids out/s1_ids.json            # the test sentences (training venv)
     /tmp/mp/bin/python tools/s1_lips_r.py track out/s1_ids.json out/s1_mediapipe.json
     .venv/bin/python tools/s1_lips_r.py score out/s1_ids.json out/s1_mediapipe.json
+    .venv/bin/python tools/s1_lips_r.py lips out/s1_ids.json out/s1_mediapipe.json training/data/s1_test_lips.json
+
+The last step writes what `make eval` checks the models against
+(``avanim_train.s1lips``, committed): per test sentence and video frame, the
+inner-lip opening and the mouth width of both trackers, and where the
+project's track is valid. MediaPipe's width is the distance of the outer
+lip corners 61-291 over the eye-corner distance.
 """
 from __future__ import annotations
 
@@ -31,6 +38,7 @@ VIDEO = ROOT.parent / "shared" / "data" / "grid-s1" / "video"
 FPS = 25.0
 INNER_PAIRS = ((13, 14), (82, 87), (312, 317))
 EYE_CORNERS = (33, 263)
+LIP_CORNERS = (61, 291)
 
 
 def _training():
@@ -71,7 +79,8 @@ def cmd_track(ids_path: Path, out: Path) -> None:
     res = {}
     for k, sid in enumerate(ids):
         cap = cv2.VideoCapture(str(VIDEO / f"{sid}.mp4"))
-        d = []
+        d: list[float] = []
+        wd: list[float] = []
         while True:
             ok, frame = cap.read()
             if not ok:
@@ -80,6 +89,7 @@ def cmd_track(ids_path: Path, out: Path) -> None:
             found = mesh.process(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)).multi_face_landmarks
             if not found:
                 d.append(float("nan"))
+                wd.append(float("nan"))
                 continue
             lm = found[0].landmark
 
@@ -88,7 +98,8 @@ def cmd_track(ids_path: Path, out: Path) -> None:
 
             iod = np.linalg.norm(p(EYE_CORNERS[0]) - p(EYE_CORNERS[1]))
             d.append(float(np.mean([np.linalg.norm(p(a) - p(b)) for a, b in INNER_PAIRS]) / iod))
-        res[sid] = d
+            wd.append(float(np.linalg.norm(p(LIP_CORNERS[0]) - p(LIP_CORNERS[1])) / iod))
+        res[sid] = {"open": d, "width": wd}
         print(f"{k + 1}/{len(ids)} {sid}: {len(d)} frames", file=sys.stderr)
     out.write_text(json.dumps(res) + "\n")
 
@@ -99,7 +110,7 @@ def cmd_score(ids_path: Path, tracks: Path) -> None:
     ids = json.loads(ids_path.read_text())
     per = []
     for sid, d in json.loads(tracks.read_text()).items():
-        v = np.asarray(d, float)
+        v = np.asarray(d["open"] if isinstance(d, dict) else d, float)
         valid = np.zeros(len(v), bool)
         valid[:min(len(v), len(ids[sid]))] = np.asarray(ids[sid], bool)[:len(v)]
         ok = np.isfinite(v) & valid
@@ -107,6 +118,39 @@ def cmd_score(ids_path: Path, tracks: Path) -> None:
             t = np.arange(len(v)) / FPS
             per.append(metrics.real_voice(t[ok], v[ok], metrics.segments_seconds(align[sid])))
     _print("MediaPipe face mesh, inner lips", metrics.real_voice_pooled(per), len(per))
+
+
+def cmd_lips(ids_path: Path, tracks: Path, out: Path) -> None:
+    """The committed lips of s1's test sentences (avanim_train.s1lips reads them)."""
+    metrics, P, reference, _ = _training()
+    face = P.load_face()
+    aam = face.avm_aam()
+    ids = json.loads(ids_path.read_text())
+    mp_tracks = json.loads(tracks.read_text())
+    sents = {s.id: s for s in P.s1_sentences(face)["test"]}
+    res = {}
+    for sid in sorted(ids):
+        s = sents[sid]
+        ctl = reference.synthesize(aam, s.aam.astype(np.float64))[1]
+        mp = mp_tracks.get(sid, {"open": [], "width": []})
+        n = len(s.aam)
+
+        def fit(xs: list[float]) -> list[float | None]:
+            x = [None if not np.isfinite(v) else round(float(v), 5) for v in xs[:n]]
+            return x + [None] * (n - len(x))
+        res[sid] = {"valid": [bool(v) for v in np.asarray(s.valid, bool)],
+                    "project_open": [round(float(v), 5) for v in ctl[:, 0]],
+                    "project_width": [round(float(v), 5) for v in ctl[:, 1]],
+                    "mediapipe_open": fit(mp["open"]), "mediapipe_width": fit(mp["width"])}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"about": "GRID s1's lips on his test sentences, per video frame (25 fps, frame k at k/25 s): "
+                    "project_* from the AAM fit of the dlib landmarks (mouth_open and mouth_width controls, "
+                    "valid where that fit is clean); mediapipe_* from MediaPipe 0.10.14's face mesh (inner-lip "
+                    "pairs 13-14, 82-87, 312-317 and the lip corners 61-291, over the eye-corner distance; "
+                    "null where no face was found). Written by tools/s1_lips_r.py lips.",
+           "fps": FPS, "sentences": res}
+    out.write_text(json.dumps(doc, separators=(",", ":")) + "\n")
+    print(f"wrote {out}: {len(res)} test sentences")
 
 
 def _print(what: str, p: dict, n: int) -> None:
@@ -125,11 +169,17 @@ def main() -> int:
     a = sub.add_parser("score")
     a.add_argument("ids", type=Path)
     a.add_argument("tracks", type=Path)
+    a = sub.add_parser("lips")
+    a.add_argument("ids", type=Path)
+    a.add_argument("tracks", type=Path)
+    a.add_argument("out", type=Path)
     args = ap.parse_args()
     if args.cmd == "ids":
         cmd_ids(args.out)
     elif args.cmd == "track":
         cmd_track(args.ids, args.out)
+    elif args.cmd == "lips":
+        cmd_lips(args.ids, args.tracks, args.out)
     else:
         cmd_score(args.ids, args.tracks)
     return 0

@@ -9,6 +9,8 @@ import pytest
 from avanim_train.metrics import (
     closure_hits,
     envelope_follower,
+    false_shut_segments,
+    false_shuts,
     openness_track,
     pearson,
     quiet_silences,
@@ -81,6 +83,60 @@ def test_rest_closed_uses_the_interior_median():
     assert rest_hits(T, v3, segs) == [True]
 
 
+def test_false_shut_counts_only_open_segments_away_from_closures():
+    """issue 21: vowels and /t d n s k .../ of 50 ms or more, with no /p b m f
+    v w/ or pause on either side, shut when their minimum over the segment
+    less 10 ms at each end is at most 0.05 L."""
+    # L = 1.0 (the open vowels AA, EH and AH each peak at 1.0)
+    segs = [(0.0, 0.1, "SIL"), (0.1, 0.3, "AA"), (0.3, 0.36, "T"), (0.36, 0.5, "IY"),
+            (0.5, 0.54, "N"), (0.54, 0.6, "EH"), (0.6, 0.7, "M"), (0.7, 0.8, "AH"),
+            (0.8, 0.9, "K"), (0.9, 1.0, "SIL")]
+    v = _track([(0.1, 0.3, 1.0), (0.3, 0.9, 0.5), (0.55, 0.6, 1.0), (0.72, 0.78, 1.0)])
+    # counted: T (0.3-0.36: AA / IY around it), IY (T / N); not counted: AA (a
+    # pause before it), N (40 ms), EH (M after it), AH (M before), K (pause after)
+    assert [p for p, _ in false_shut_segments(T, v, segs)] == ["T", "IY"]
+    assert false_shuts(T, v, segs) == [False, False]
+    # the T shut to 0.05 (= 0.05 L) at 0.33 s -> shut; 0.051 is not
+    v2 = v.copy()
+    v2[33] = 0.05
+    assert false_shuts(T, v2, segs) == [True, False]
+    v2[33] = 0.051
+    assert false_shuts(T, v2, segs) == [False, False]
+    # the 10 ms trimmed at each end are not looked at: the IY (0.36-0.50) read
+    # over [0.37, 0.49]; a zero at 0.36 s is outside, but the line from it to
+    # 0.37 s does not enter the window either ...
+    v3 = v.copy()
+    v3[36] = 0.0
+    assert false_shuts(T, v3, segs) == [False, False]
+    # ... one at 0.37 s is inside
+    v3[36], v3[37] = 0.5, 0.0
+    assert false_shuts(T, v3, segs) == [False, True]
+    # a mouth that never opens has L = 0 and is shut everywhere it is counted
+    assert false_shuts(T, np.zeros_like(T), segs) == [True, True]
+    # no open vowel: L undefined, nothing counted
+    assert false_shut_segments(T, v, [(0.0, 0.3, "SIL"), (0.3, 0.4, "IY"), (0.4, 0.5, "T"),
+                                      (0.5, 0.6, "IY"), (0.6, 1.0, "SIL")]) == []
+    # a W, F or V beside a segment excludes it like a bilabial
+    for nb in ("W", "F", "V", "B", "P"):
+        s2 = [(0.0, 0.1, "SIL"), (0.1, 0.3, "AA"), (0.3, 0.4, nb), (0.4, 0.5, "IY"), (0.5, 0.6, "D"),
+              (0.6, 0.7, "EH"), (0.7, 1.0, "SIL")]
+        assert [p for p, _ in false_shut_segments(T, v, s2)] == ["D"]
+
+
+def test_false_shut_pooled_and_by_class():
+    res = real_voice_pooled([
+        {"level": 1.0, "closures": [], "rests": [], "r": 0.5,
+         "false": [("T", True), ("IY", False), ("AA", False), ("D", False)]},
+        {"level": 0.8, "closures": [], "rests": [], "r": 0.5, "false": [("K", True), ("N", False)]},
+        {"level": float("nan"), "closures": [], "rests": [], "r": float("nan"), "false": [("T", True)]},
+    ])
+    assert res["false_shut"] == pytest.approx(2 / 6) and res["n_open"] == 6
+    assert res["false_by_class"]["T D"] == (0.5, 2)
+    assert res["false_by_class"]["vowel"] == (0.0, 2)
+    assert res["false_by_class"]["K G"] == (1.0, 1) and res["false_by_class"]["N NG"] == (0.0, 1)
+    assert "HH" not in res["false_by_class"]
+
+
 def test_segments_seconds_merges_adjacent_pauses():
     segs = [(0, 10, "SIL"), (10, 25, "SIL"), (25, 30, "B"), (30, 40, "AA")]
     assert segments_seconds(segs) == [(0.0, 0.25, "SIL"), (0.25, 0.3, "B"), (0.3, 0.4, "AA")]
@@ -145,6 +201,7 @@ def test_real_voice_on_a_track_that_follows_the_phones():
     v = openness_track(segs, T)
     res = real_voice(T, v, segs)
     assert res["closures"] == [True] and res["rests"] == [True, True]
+    assert res["false"] == []  # the AA and AE each have a pause on one side
     assert res["r"] == pytest.approx(1.0)
 
 

@@ -39,6 +39,9 @@ __all__ = [
     "vowel_level",
     "closure_hits",
     "rest_hits",
+    "false_shut_segments",
+    "false_shuts",
+    "PHONE_CLASSES",
     "quiet_silences",
     "openness_track",
     "real_voice",
@@ -358,6 +361,73 @@ def rest_hits(times: Any, mouth_open: Any, segments: SegmentsS, level: float | N
     return out
 
 
+#: Every ARPAbet vowel (the open vowels of L and the close and rounded ones).
+VOWELS: tuple[str, ...] = ("AA", "AE", "AH", "AO", "AW", "AY", "EH", "ER", "EY", "IH", "IY", "OW", "OY",
+                           "UH", "UW")
+#: Consonants where real lips stay apart (issue 21's list): false_shut counts them with the vowels.
+OPEN_CONSONANTS: tuple[str, ...] = ("T", "D", "N", "S", "Z", "L", "K", "G", "NG", "TH", "DH", "SH", "ZH",
+                                    "CH", "JH", "HH", "Y", "R")
+#: A segment next to one of these may rightly be shut at its edge: it is not counted.
+SHUT_NEIGHBOURS: tuple[str, ...] = ("P", "B", "M", "F", "V", "W", SIL)
+#: false_shut: the shortest segment counted, the margin trimmed at each end,
+#: and the "fully shut" threshold as a fraction of L.
+MIN_OPEN_S = 0.050
+OPEN_TRIM_S = 0.010
+SHUT_FRACTION = 0.05
+#: The classes of false_shut's segments that gateaudit reports.
+PHONE_CLASSES: dict[str, tuple[str, ...]] = {
+    "vowel": VOWELS,
+    "T D": ("T", "D"),
+    "N NG": ("N", "NG"),
+    "K G": ("K", "G"),
+    "S Z SH ZH": ("S", "Z", "SH", "ZH"),
+    "TH DH": ("TH", "DH"),
+    "CH JH": ("CH", "JH"),
+    "L R Y": ("L", "R", "Y"),
+    "HH": ("HH",),
+}
+
+
+def phone_class(phone: str) -> str:
+    """The :data:`PHONE_CLASSES` name of a phone false_shut counts."""
+    for name, members in PHONE_CLASSES.items():
+        if phone in members:
+            return name
+    raise ValueError(f"{phone!r} is not a phone false_shut counts")
+
+
+def false_shut_segments(times: Any, mouth_open: Any, segments: SegmentsS,
+                        level: float | None = None) -> list[tuple[str, bool]]:
+    """issue 21's false_shut, per counted segment: ``(phone, shut)``.
+
+    A segment counts if it is a vowel or one of :data:`OPEN_CONSONANTS`, lasts
+    50 ms or more, and neither neighbour is /p b m f v w/ or a pause (an
+    utterance's first and last segments have the utterance's edge, a pause,
+    on one side, and are not counted). It is *shut* when the minimum of
+    mouth_open over [start + 10 ms, end - 10 ms] is at most 0.05 L. L is
+    :func:`vowel_level`; where it is undefined (no open vowel) nothing is
+    counted."""
+    t, v = _track(times, mouth_open)
+    L = vowel_level(t, v, segments) if level is None else level
+    if not np.isfinite(L):
+        return []
+    segs = list(segments)
+    out = []
+    for i, (s, e, p) in enumerate(segs):
+        if p not in VOWELS and p not in OPEN_CONSONANTS or e - s < MIN_OPEN_S - 1e-9:
+            continue
+        if i == 0 or i == len(segs) - 1 or segs[i - 1][2] in SHUT_NEIGHBOURS or segs[i + 1][2] in SHUT_NEIGHBOURS:
+            continue
+        m = _window_values(t, v, s + OPEN_TRIM_S, e - OPEN_TRIM_S).min()
+        out.append((p, bool(m <= SHUT_FRACTION * L)))
+    return out
+
+
+def false_shuts(times: Any, mouth_open: Any, segments: SegmentsS, level: float | None = None) -> list[bool]:
+    """One bool per segment :func:`false_shut_segments` counts: fully shut where real lips stay apart."""
+    return [shut for _, shut in false_shut_segments(times, mouth_open, segments, level)]
+
+
 def _hop_rms(x: Any, sample_rate: int, hop_s: float) -> tuple[np.ndarray, int]:
     """The RMS of each whole hop of ``hop_s`` seconds of a signal, and the hop
     in samples."""
@@ -432,12 +502,13 @@ def pearson(x: Any, y: Any) -> float:
 
 def real_voice(times: Any, mouth_open: Any, segments: SegmentsS) -> dict[str, Any]:
     """All real-voice numbers of one utterance: ``level`` (L), ``closures``
-    and ``rests`` (one bool per counted segment), ``r`` (mouth_open against
+    and ``rests`` (one bool per counted segment), ``false`` (``(phone, shut)``
+    per segment :func:`false_shut_segments` counts), ``r`` (mouth_open against
     :func:`openness_track`)."""
     t, v = _track(times, mouth_open)
     L = vowel_level(t, v, segments)
     return {"level": L, "closures": closure_hits(t, v, segments, L), "rests": rest_hits(t, v, segments, L),
-            "r": pearson(v, openness_track(segments, t))}
+            "false": false_shut_segments(t, v, segments, L), "r": pearson(v, openness_track(segments, t))}
 
 
 def real_voice_pooled(results: Iterable[dict[str, Any]]) -> dict[str, float | int]:
@@ -448,8 +519,13 @@ def real_voice_pooled(results: Iterable[dict[str, Any]]) -> dict[str, float | in
     and rest_closed are relative to), with the counts. Utterances without an
     open vowel (L undefined) are left out and counted. Where a result also
     has ``quiet`` (:func:`quiet_silences`, one bool per rest), ``rest_quiet``
-    is rest_closed over the quiet silences only."""
+    is rest_closed over the quiet silences only. Where a result has
+    ``false`` (:func:`false_shut_segments`), ``false_shut`` is the share of
+    its counted segments that were fully shut, with ``n_open`` of them, and
+    ``false_by_class`` that share per :data:`PHONE_CLASSES` class (share, count)."""
     clo: list[bool] = []
+    fal: list[bool] = []
+    by_class: dict[str, list[bool]] = {}
     rest: list[bool] = []
     rest_q: list[bool] = []
     rs: list[float] = []
@@ -463,6 +539,9 @@ def real_voice_pooled(results: Iterable[dict[str, Any]]) -> dict[str, float | in
         levels.append(float(res["level"]))
         clo += res["closures"]
         rest += res["rests"]
+        for p, shut in res.get("false", ()):
+            fal.append(shut)
+            by_class.setdefault(phone_class(p), []).append(shut)
         if "quiet" in res:
             if len(res["quiet"]) != len(res["rests"]):
                 raise ValueError("quiet needs one bool per counted silence")
@@ -474,6 +553,9 @@ def real_voice_pooled(results: Iterable[dict[str, Any]]) -> dict[str, float | in
             "rest_closed": float(np.mean(rest)) if rest else nan, "n_silence": len(rest),
             "rest_quiet": float(np.mean(rest_q)) if rest_q else nan, "n_quiet": len(rest_q),
             "r": float(np.mean(rs)) if rs else nan, "level": float(np.median(levels)) if levels else nan,
+            "false_shut": float(np.mean(fal)) if fal else nan, "n_open": len(fal),
+            "false_by_class": {c: (float(np.mean(by_class[c])), len(by_class[c]))
+                               for c in PHONE_CLASSES if c in by_class},
             "n_utterances": n, "n_no_vowel": skipped}
 
 

@@ -264,16 +264,21 @@ def _fmt(v: float) -> str:
     return "  -  " if not np.isfinite(v) else f"{v:5.2f}"
 
 
+def _fmt3(v: float) -> str:
+    return "  -  " if not np.isfinite(v) else f"{v:5.3f}"
+
+
 def report(results: dict[str, dict[str, dict]]) -> str:
-    lines = [f"{'system':<24} {'group':<14} {'closure':>7} {'rest':>6} {'r':>6} {'L':>5} {'n_bil':>6} "
-             f"{'n_sil':>6} {'utts':>5} {'rest_q':>6} {'n_q':>5}"]
+    lines = [f"{'system':<24} {'group':<14} {'closure':>7} {'rest':>6} {'false':>6} {'r':>6} {'L':>5} "
+             f"{'n_bil':>6} {'n_sil':>6} {'n_open':>6} {'utts':>5} {'rest_q':>6} {'n_q':>5}"]
     for system, groups in results.items():
         for g, m in groups.items():
             if m["n_utterances"] == 0:
                 continue
             lines.append(f"{system:<24} {g:<14} {_fmt(m['closure_hit']):>7} {_fmt(m['rest_closed']):>6} "
+                         f"{_fmt3(m.get('false_shut', float('nan'))):>6} "
                          f"{_fmt(m['r']):>6} {_fmt(m.get('level', float('nan'))):>5} {m['n_bilabial']:>6} "
-                         f"{m['n_silence']:>6} {m['n_utterances']:>5} "
+                         f"{m['n_silence']:>6} {m.get('n_open', 0):>6} {m['n_utterances']:>5} "
                          f"{_fmt(m.get('rest_quiet', float('nan'))):>6} {m.get('n_quiet', 0):>5}")
     return "\n".join(lines)
 

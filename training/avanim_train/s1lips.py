@@ -1,0 +1,193 @@
+"""The check against GRID s1's own lips (issue 21): a model driven by s1's
+test audio, against his tracked lips on the same sentences.
+
+    python -m avanim_train.s1lips models/default.avm [more.avm ...]
+
+s1 is the reference face, so on his own voice a model of his face should
+move as his lips did. The tracks are ``training/data/s1_test_lips.json``
+(``tools/s1_lips_r.py lips``): per video frame (25 fps, frame k at k/25 s)
+the inner-lip opening and the mouth width from two trackers, the project's
+(the AAM fit of the dlib landmarks: the mouth_open and mouth_width controls,
+used where that fit is valid) and MediaPipe's face mesh. The two disagree
+(MediaPipe sees the inner lip edge of a closure better; dlib's 68 points
+sit on the lip's outer contour), and the disagreement is part of the figure.
+
+Figures per tracker, over the test sentences (every valid frame):
+
+- ``r_open``: the mean over the sentences of Pearson's r between the
+  model's mouth_open, read at the video frame times (linear between its
+  frames), and the tracked opening;
+- ``shut_open``: of the frames where the lips are open more than half of
+  their 90th-percentile opening, the share where the model is fully shut
+  (mouth_open at most 5 % of its own 90th percentile); both percentiles over
+  all the test frames;
+- ``r_width``: as ``r_open`` for mouth_width against the tracked width.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import metrics
+
+ROOT = Path(__file__).resolve().parents[2]
+LIPS = ROOT / "training" / "data" / "s1_test_lips.json"
+AUDIO = ROOT.parent / "shared" / "data" / "grid-s1" / "audio"
+TRACKERS = ("project", "mediapipe")
+#: "clearly open": above this fraction of the lips' 90th percentile
+OPEN_FRACTION = 0.5
+#: "fully shut": at most this fraction of the model's own 90th percentile
+SHUT_FRACTION = 0.05
+
+#: (times_s, mouth_open, mouth_width) of a system on a signal at 16 kHz
+System = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def load_lips(path: Path = LIPS) -> dict:
+    doc = json.loads(path.read_text())
+    out = {}
+    for sid, d in doc["sentences"].items():
+        rec = {"valid": np.asarray(d["valid"], bool)}
+        for k in ("project_open", "project_width", "mediapipe_open", "mediapipe_width"):
+            rec[k] = np.array([np.nan if v is None else v for v in d[k]], np.float64)
+        out[sid] = rec
+    return out
+
+
+def tracked(rec: dict, tracker: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(frame mask, opening, width) of one tracker on one sentence: the
+    project's where its fit is valid, MediaPipe's where it found a face."""
+    if tracker not in TRACKERS:
+        raise ValueError(f"unknown tracker {tracker!r}")
+    o, w = rec[f"{tracker}_open"], rec[f"{tracker}_width"]
+    ok = np.isfinite(o) & np.isfinite(w)
+    if tracker == "project":
+        ok &= rec["valid"]
+    return ok, o, w
+
+
+def shut_while_open(model_open: np.ndarray, lips_open: np.ndarray) -> float:
+    """Of the frames where the lips are open more than OPEN_FRACTION of their
+    90th percentile, the share where the model is at most SHUT_FRACTION of
+    its own 90th percentile (NaN when no frame is open)."""
+    m = np.asarray(model_open, np.float64)
+    y = np.asarray(lips_open, np.float64)
+    if m.shape != y.shape:
+        raise ValueError("the model's and the lips' frames differ in number")
+    is_open = y > OPEN_FRACTION * np.percentile(y, 90)
+    if not is_open.any():
+        return float("nan")
+    shut = m <= SHUT_FRACTION * np.percentile(m, 90)
+    return float(np.mean(shut[is_open]))
+
+
+def check(system: System, lips: dict | None = None, audio: Path = AUDIO) -> dict[str, dict]:
+    """The figures of one system per tracker (see the module's text)."""
+    import soundfile as sf
+
+    from .corpus import resample
+
+    lips = load_lips() if lips is None else lips
+    fps = 25.0
+    per: dict[str, dict[str, list]] = {k: {"r_open": [], "r_width": [], "m": [], "y": []} for k in TRACKERS}
+    for sid, rec in sorted(lips.items()):
+        x, sr = sf.read(audio / f"{sid}.flac", dtype="float64", always_2d=True)
+        t, mo, mw = system(resample(x.mean(axis=1), sr))
+        tv = np.arange(len(rec["valid"])) / fps
+        mo_v, mw_v = np.interp(tv, t, mo), np.interp(tv, t, mw)
+        for k in TRACKERS:
+            ok, o, w = tracked(rec, k)
+            if ok.sum() < 3:
+                continue
+            per[k]["r_open"].append(metrics.pearson(mo_v[ok], o[ok]))
+            per[k]["r_width"].append(metrics.pearson(mw_v[ok], w[ok]))
+            per[k]["m"].append(mo_v[ok])
+            per[k]["y"].append(o[ok])
+    out = {}
+    for k, d in per.items():
+        if not d["m"]:
+            continue
+        ro = [r for r in d["r_open"] if np.isfinite(r)]
+        rw = [r for r in d["r_width"] if np.isfinite(r)]
+        out[k] = {"r_open": float(np.mean(ro)) if ro else float("nan"),
+                  "r_width": float(np.mean(rw)) if rw else float("nan"),
+                  "shut_open": shut_while_open(np.concatenate(d["m"]), np.concatenate(d["y"])),
+                  "n_sentences": len(d["m"]), "n_frames": int(sum(len(m) for m in d["m"]))}
+    return out
+
+
+def avm_system(path: Path) -> System:
+    """mouth_open and mouth_width of a model through the C core (exact schedule)."""
+    import avanim
+
+    anim = avanim.Animator(str(path))
+
+    def run(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        anim.reset()
+        fr = anim.animate(x.astype(np.float32), 16000)
+        return fr.time_s, fr.mouth_open.astype(np.float64), fr.mouth_width.astype(np.float64)
+    return run
+
+
+def envelope_system(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The envelope follower: an opening and no width (a constant: r undefined)."""
+    t, v = metrics.envelope_follower(x, 16000)
+    return t, v, np.zeros_like(v)
+
+
+def own_lips(lips: dict | None = None) -> dict[str, dict]:
+    """One tracker against the other: how far the two measurements of the
+    same lips agree (r_open, r_width, shut_open of the project's track
+    against MediaPipe's, on the frames both have)."""
+    lips = load_lips() if lips is None else lips
+    ro, rw, a, b = [], [], [], []
+    for rec in lips.values():
+        ok_p, op, wp = tracked(rec, "project")
+        ok_m, om, wm = tracked(rec, "mediapipe")
+        ok = ok_p & ok_m
+        if ok.sum() < 3:
+            continue
+        ro.append(metrics.pearson(op[ok], om[ok]))
+        rw.append(metrics.pearson(wp[ok], wm[ok]))
+        a.append(op[ok])
+        b.append(om[ok])
+    return {"project vs mediapipe": {"r_open": float(np.nanmean(ro)), "r_width": float(np.nanmean(rw)),
+                                     "shut_open": shut_while_open(np.concatenate(a), np.concatenate(b)),
+                                     "n_sentences": len(a), "n_frames": int(sum(len(x) for x in a))}}
+
+
+def report(results: dict[str, dict[str, dict]]) -> str:
+    lines = [f"{'system':<24} {'tracker':<22} {'r_open':>7} {'shut_open':>9} {'r_width':>8} {'sents':>5} {'frames':>6}"]
+    for system, by in results.items():
+        for k, m in by.items():
+            lines.append(f"{system:<24} {k:<22} {m['r_open']:7.3f} {m['shut_open']:9.3f} "
+                         f"{m['r_width']:8.3f} {m['n_sentences']:5d} {m['n_frames']:6d}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m avanim_train.s1lips", description=__doc__.split("\n")[0])
+    ap.add_argument("models", nargs="*", metavar="PATH[=LABEL]")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    lips = load_lips()
+    results: dict[str, dict[str, dict]] = {"s1's two trackers": own_lips(lips),
+                                           "envelope follower": check(envelope_system, lips)}
+    for spec in args.models:
+        path, _, label = spec.partition("=")
+        results[label or Path(path).name] = check(avm_system(Path(path)), lips)
+    print(f"GRID s1's own lips on his {len(lips)} test sentences (training/data/s1_test_lips.json)")
+    print(report(results))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
