@@ -267,3 +267,91 @@ def test_windows_take_pause_levels_from_the_clean_twin() -> None:
     alone = Windows([noisy], conf, np.zeros(12, np.float32), np.ones(12, np.float32), np.zeros(4),
                     np.ones(4), gates=True, quiet_db=10.0)
     assert alone.Y[:, 5].sum() == 0                                # its own (loud) level: no pause
+
+
+def test_gate_weights_margin_ignore_hard_pos() -> None:
+    """stage_c.gate_weights worked by hand on 30 ms frames."""
+    from avanim_train.stage_c import GateWeighting, gate_weights
+
+    sil, p, m, aa, t, f, n = (PHONE_INDEX[k] for k in ("SIL", "P", "M", "AA", "T", "F", "N"))
+    phones = np.array([sil, aa, aa, p, aa, t, t, aa, f, aa, m, m, aa, n, sil], np.int16)
+    # plain: every frame 1, both heads
+    np.testing.assert_array_equal(gate_weights(phones, 0.03, GateWeighting()), np.ones((15, 2)))
+    w = gate_weights(phones, 0.03, GateWeighting(margin_s=0.03, ignore=("F",), hard=("T", "N"),
+                                                 hard_weight=3.0, pos_weight=2.0))
+    want = np.ones(15)
+    want[[3, 10, 11]] = 2.0            # /p m/
+    want[[2, 4, 9, 12]] = 0.0          # one frame (30 ms) each side of a bilabial run
+    want[[5, 6, 13]] = 3.0             # /t n/
+    want[8] = 0.0                      # /f/
+    np.testing.assert_array_equal(w[:, 0], want)
+    np.testing.assert_array_equal(w[:, 1], np.ones(15))
+    # a margin shorter than a frame ignores nothing; 60 ms two frames
+    assert (gate_weights(phones, 0.03, GateWeighting(margin_s=0.02))[:, 0] == 1).all()
+    w2 = gate_weights(phones, 0.03, GateWeighting(margin_s=0.06))[:, 0]
+    np.testing.assert_array_equal(np.flatnonzero(w2 == 0), [1, 2, 4, 5, 8, 9, 12, 13])
+
+
+def test_gate_weighting_spec_round_trip_and_refusals() -> None:
+    from avanim_train.stage_c import GateWeighting
+
+    g = GateWeighting.parse("margin=0.03,ignore=f+v+W,hard=T+D,hard_w=3,pos_w=2")
+    assert g == GateWeighting(0.03, ("F", "V", "W"), ("T", "D"), 3.0, 2.0)
+    assert GateWeighting.parse(g.spec()) == g
+    assert GateWeighting.parse("") == GateWeighting() and GateWeighting().spec() == ""
+    for bad, msg in (("margin", "KEY=VALUE"), ("hard=T+XX", "unknown phones"), ("ignore=SIL", "unknown phones"),
+                     ("pos_w=-1", ">= 0"), ("hard_w=nan", ">= 0"), ("margin=a", "number"), ("size=3", "unknown key")):
+        with pytest.raises(ValueError, match=msg):
+            GateWeighting.parse(bad)
+
+
+def test_weighted_gate_term_against_numpy() -> None:
+    """head_terms(weighted=True): the gate cross-entropy times each element's
+    weight, averaged over all elements; weights of 1 give the plain term."""
+    from avanim_train.losses import head_terms
+
+    rng = np.random.default_rng(7)
+    B, K, D, G = 4, 3, 5, 2
+    lab = rng.integers(0, 2, (B, K, G)).astype(float)
+    wts = rng.choice([0.0, 1.0, 3.0], (B, K, G))
+    logit = rng.normal(size=(B, K, G)) * 2
+    y = torch.tensor(np.concatenate([rng.normal(size=(B, K, D)), lab, wts], -1))
+    p = torch.tensor(np.concatenate([rng.normal(size=(B, K, D)), logit], -1))
+    sig = 1 / (1 + np.exp(-logit))
+    bce = -(lab * np.log(sig) + (1 - lab) * np.log(1 - sig))
+    _, _, got, _ = head_terms(y, p, D, G, weighted=True)
+    assert float(got) == pytest.approx(np.mean(wts * bce), rel=1e-12)
+    ones = torch.tensor(np.concatenate([y[..., :D + G].numpy(), np.ones((B, K, G))], -1))
+    _, _, got1, _ = head_terms(ones, p, D, G, weighted=True)
+    _, _, plain, _ = head_terms(y[..., :D + G], p, D, G)
+    assert float(got1) == pytest.approx(float(plain), rel=1e-12)
+    # with the phone index after the weights
+    ph = torch.tensor(rng.integers(0, 6, (B, K, 1)).astype(float))
+    plog = torch.tensor(rng.normal(size=(B, K, 6)))
+    _, _, got2, ce = head_terms(torch.cat([y, ph], -1), torch.cat([p, plog], -1), D, G, 6, weighted=True)
+    assert float(got2) == pytest.approx(np.mean(wts * bce), rel=1e-12)
+    want_ce = torch.nn.functional.cross_entropy(plog.reshape(-1, 6), ph.reshape(-1).long())
+    assert float(ce) == pytest.approx(float(want_ce), rel=1e-12)
+
+
+def test_windows_carry_the_gate_weights() -> None:
+    from avanim_train.stage_c import GateWeighting, Utt, Windows, gate_weights
+
+    conf = Conf(n_mels=12, n_ceps=12, window=9, left=5, right=3, k_vb=3, stride=2, n_aam=4)
+    rng = np.random.default_rng(3)
+    n_out = 9
+    phones = rng.choice([PHONE_INDEX[k] for k in ("AA", "P", "T", "SIL")], n_out).astype(np.int16)
+    u = Utt(id="u", split="train", speaker="s", source="t",
+            raw_ceps=rng.normal(size=(n_out * 2 + 20, 12)).astype(np.float32),
+            targets=rng.normal(size=(n_out, 4)).astype(np.float32), phones=phones)
+    gw = GateWeighting(margin_s=0.02, hard=("T",), hard_weight=4.0)
+    w = Windows([u], conf, np.zeros(12, np.float32), np.ones(12, np.float32), np.zeros(4), np.ones(4),
+                gates=True, phones=True, gate_weighting=gw)
+    _, y = w.batch(torch.arange(len(w)))
+    assert y.shape == (n_out, 3, 4 + 2 + 2 + 1)
+    frame_s = conf.stride * conf.hop / conf.sample_rate
+    want_w = gate_weights(phones, frame_s, gw)
+    for n in range(n_out):
+        k = np.clip(np.arange(n - 1, n + 2), 0, n_out - 1)
+        np.testing.assert_array_equal(y[n, :, 6:8].numpy(), want_w[k])
+        np.testing.assert_array_equal(y[n, :, -1].numpy(), phones[k])

@@ -465,24 +465,31 @@ def split_phone_spec(spec: str) -> tuple[str, float]:
     return split_term(spec, "phone", "phone")
 
 
-def head_terms(y: torch.Tensor, p: torch.Tensor, n_aam: int, n_gates: int = 0, n_phones: int = 0):
-    """Split a batch's targets ``y`` (..., n_aam [+ n_gates gate labels]
-    [+ 1 phone index]) and outputs ``p`` (..., n_aam [+ n_gates gate logits]
-    [+ n_phones phone logits, training mode only]) into the AAM parts and the
-    heads' terms: ``(y_aam, p_aam, gate_bce, phone_ce)``. ``gate_bce`` is the
-    binary cross-entropy of the gate logits against their labels, ``phone_ce``
-    the cross-entropy of the phone logits against the phone index; each is
-    None without its head (``phone_ce`` also when ``p`` has no phone logits:
-    the network in eval mode)."""
+def head_terms(y: torch.Tensor, p: torch.Tensor, n_aam: int, n_gates: int = 0, n_phones: int = 0,
+               weighted: bool = False):
+    """Split a batch's targets ``y`` (..., n_aam [+ n_gates gate labels
+    [+ n_gates weights when ``weighted``]] [+ 1 phone index]) and outputs
+    ``p`` (..., n_aam [+ n_gates gate logits] [+ n_phones phone logits,
+    training mode only]) into the AAM parts and the heads' terms: ``(y_aam,
+    p_aam, gate_bce, phone_ce)``. ``gate_bce`` is the binary cross-entropy of
+    the gate logits against their labels, each element times its weight
+    (stage_c.gate_weights) when ``weighted``, averaged over all elements (so
+    weights of 1 give the plain mean); ``phone_ce`` the cross-entropy of the
+    phone logits against the phone index; each is None without its head
+    (``phone_ce`` also when ``p`` has no phone logits: the network in eval
+    mode)."""
     D, G, NP = n_aam, n_gates, n_phones
+    GW = G if (G and weighted) else 0
     phone_ce = gate_bce = None
     if NP:
         if p.shape[-1] == D + G + NP:
             phone_ce = torch.nn.functional.cross_entropy(p[..., D + G:].reshape(-1, NP),
-                                                         y[..., -1].reshape(-1).long())
-        y, p = y[..., :D + G], p[..., :D + G]
+                                                         y[..., D + G + GW].reshape(-1).long())
+        y, p = y[..., :D + G + GW], p[..., :D + G]
     if G:
-        gate_bce = torch.nn.functional.binary_cross_entropy_with_logits(p[..., D:], y[..., D:])
+        w = y[..., D + G:D + 2 * G] if GW else None
+        gate_bce = torch.nn.functional.binary_cross_entropy_with_logits(p[..., D:D + G], y[..., D:D + G],
+                                                                        weight=w)
     return y[..., :D], p[..., :D], gate_bce, phone_ce
 
 

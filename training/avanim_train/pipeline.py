@@ -27,7 +27,8 @@ from .align import PHONES, load_alignment
 from .avm import Aam, AvmModel, Conf, Control, Levl, write_avm
 from .losses import PerceptualLoss
 from .stage_a import ArticulatoryPrior, PhoneToAam, StageAConfig, make_sentences, phones_at, train_stage_a
-from .stage_c import TrainConfig, Utt, Windows, cepstra_for, norm_stats, output_times, predict, train
+from .stage_c import (GateWeighting, TrainConfig, Utt, Windows, cepstra_for, norm_stats, output_times, predict,
+                      train)
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "training" / "data"
@@ -67,6 +68,13 @@ class PipelineConfig:
     #: clean recording is this many dB below the utterance's speech (0: every
     #: aligned SIL frame, as until session 6; stage_c.gate_labels).
     quiet_pause_db: float = 10.0
+    #: How the closure head's cross-entropy weighs each frame
+    #: (stage_c.GateWeighting.parse; "": every frame 1, as until session 8).
+    gate_weighting: str = ""
+    #: GRID s1's training utterances learn his real tracked lips (the AAM fit
+    #: of his video, where it is valid) instead of stage B's targets: on the
+    #: reference speaker's own voice the model should move as his lips did.
+    s1_real: bool = False
 
 
 # ------------------------------------------------------------------- the AAM
@@ -444,6 +452,29 @@ class Trained:
     target: str
 
 
+def with_s1_real(utts: list[Utt]) -> list[Utt]:
+    """The utterances with GRID s1's own (clean and augmented copies) taking
+    his real AAM track as targets on the frames where it is valid (stage B's
+    targets on the others); every other utterance as it is. The clean copy's
+    track is the reference: a speed-perturbed copy (another frame count)
+    gets it stretched onto its own time axis, as its phones were."""
+    clean = {u.id: u for u in utts if u.source == "grid-s1" and u.condition == "clean"
+             and u.real is not None and u.real_valid is not None}
+    out = []
+    for u in utts:
+        ref = clean.get(u.id) if u.source == "grid-s1" else None
+        if ref is not None:
+            real, valid = ref.real, np.asarray(ref.real_valid, bool)
+            n = len(u.targets)
+            if len(real) != n:
+                pos = np.linspace(0, len(real) - 1, n)
+                real = np.stack([np.interp(pos, np.arange(len(real)), real[:, j]) for j in range(real.shape[1])], 1)
+                valid = valid[np.round(pos).astype(int)]
+            u = u.with_targets(np.where(valid[:, None], real, u.targets).astype(u.targets.dtype))
+        out.append(u)
+    return out
+
+
 def _use_real(utts: list[Utt]) -> list[Utt]:
     """GRID s1 utterances with their real tracks as targets (clean tracks only)."""
     return [u.with_targets(u.real) for u in utts
@@ -485,9 +516,12 @@ def fit(cfg: PipelineConfig, conf: Conf, train_utts: list[Utt], val_utts: list[U
     mean, inv_std = norm_stats(train_utts)
     allt = np.concatenate([u.targets for u in train_utts])
     t_mean, t_std = allt.mean(0), allt.std(0) + 1e-6
+    if cfg.s1_real:
+        train_utts = with_s1_real(train_utts)
     G = tc.n_gates
     NP = tc.n_phones
-    kw = dict(gates=G > 0, phones=NP > 0, quiet_db=cfg.quiet_pause_db)
+    weighting = GateWeighting.parse(cfg.gate_weighting) if (G and cfg.gate_weighting) else None
+    kw = dict(gates=G > 0, phones=NP > 0, quiet_db=cfg.quiet_pause_db, gate_weighting=weighting)
     tr = Windows(train_utts, conf, mean, inv_std, t_mean, t_std, **kw)
     va = Windows(val_utts, conf, mean, inv_std, t_mean, t_std, **kw) if val_utts else None
     # Targets are z-scored, so the training-set mean mu of eq. 5 is 0. The
@@ -509,7 +543,7 @@ def fit(cfg: PipelineConfig, conf: Conf, train_utts: list[Utt], val_utts: list[U
     D = conf.n_aam
 
     def loss_fn(y: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-        y, p, gate_term, phone_term = head_terms(y, p, D, G, NP)
+        y, p, gate_term, phone_term = head_terms(y, p, D, G, NP, weighted=weighting is not None)
         loss = perceptual(-y, -p)
         if gate_term is not None:
             loss = loss + lam_gate * gate_term
@@ -577,23 +611,24 @@ def with_level_gate(m: AvmModel) -> AvmModel:
     return replace(m, level=Levl(**LEVEL_GATE))
 
 
-def export(model: Trained, face: FaceModel, name: str, meta: dict) -> dict:
-    """Write models/<name>.avm (int8), models/<name>-f32.avm and models/<name>.onnx
-    (float), check the C core on them, return sizes. A model with the two
-    gate heads (ramps GATE_RAMPS) gets the level gate too (LEVEL_GATE)."""
+def export(model: Trained, face: FaceModel, name: str, meta: dict, out_dir: Path | None = None) -> dict:
+    """Write <out_dir>/<name>.avm (int8), <name>-f32.avm and <name>.onnx
+    (float; out_dir: models/), return sizes. A model with the two gate heads
+    (ramps GATE_RAMPS) gets the level gate too (LEVEL_GATE)."""
     from .blstm import to_avm
     from .onnx_export import export_onnx
 
-    MODELS.mkdir(parents=True, exist_ok=True)
+    out_dir = MODELS if out_dir is None else Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
     args = (model.net, model.conf, model.norm_mean, model.norm_inv_std, face.avm_aam(),
             model.t_mean, model.t_std)
     f32 = with_level_gate(to_avm(*args, meta=meta))
     i8 = with_level_gate(to_avm(*args, meta=meta, int8=True))
-    (MODELS / f"{name}.avm").write_bytes(write_avm(i8))
-    (MODELS / f"{name}-f32.avm").write_bytes(write_avm(f32))
-    export_onnx(f32, MODELS / f"{name}.onnx")
-    return {"avm_bytes": (MODELS / f"{name}.avm").stat().st_size,
-            "onnx_bytes": (MODELS / f"{name}.onnx").stat().st_size,
+    (out_dir / f"{name}.avm").write_bytes(write_avm(i8))
+    (out_dir / f"{name}-f32.avm").write_bytes(write_avm(f32))
+    export_onnx(f32, out_dir / f"{name}.onnx")
+    return {"avm_bytes": (out_dir / f"{name}.avm").stat().st_size,
+            "onnx_bytes": (out_dir / f"{name}.onnx").stat().st_size,
             "params": int(model.net.n_params())}
 
 
@@ -707,9 +742,12 @@ def group_of(u: Utt) -> str:
 
 
 def run_default(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
-                loss: str = DEFAULT_LOSS, name: str = "default", ship: bool = False) -> dict:
+                loss: str = DEFAULT_LOSS, name: str = "default", ship: bool = False,
+                out_dir: Path | None = None) -> dict:
     """Train stage C on the whole corpus with ``cfg.train``; the default, and
-    any model with ``ship``, is written to models/<name>.avm, -f32.avm and .onnx."""
+    any model with ``ship``, is written to models/<name>.avm, -f32.avm and
+    .onnx; with ``out_dir``, any model is written there instead (an
+    experiment to score on the validation speakers, models/ untouched)."""
     sets = corpus_sets(cfg, face, stage_a)
     conf = model_conf(cfg, face.n_aam)
     model = fit(cfg, conf, sets["train"], sets["val"], loss, face=face)
@@ -723,12 +761,14 @@ def run_default(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
         "dense": cfg.train.dense, "mouth_coeffs_0based": face.mouth_coeffs,
         "articulatory_prior": cfg.prior, "tts_keep": cfg.tts_keep, "speed_perturb": cfg.speed_perturb,
         "babble_libri": cfg.babble_libri, "augment_copies": cfg.augment_copies,
-        "quiet_pause_db": cfg.quiet_pause_db,
+        "quiet_pause_db": cfg.quiet_pause_db, "gate_weighting": cfg.gate_weighting, "s1_real": cfg.s1_real,
         "train_utterances_by_source": {src: sum(u.source == src and u.condition == "clean" for u in sets["train"])
                                        for src in sorted({u.source for u in sets["train"]})},
         "created": time.strftime("%Y-%m-%d"),
     }
-    if ship or name == "default":
+    if out_dir is not None:
+        sizes = export(model, face, name, meta, out_dir)
+    elif ship or name == "default":
         sizes = export(model, face, name, meta)
         if name == "default":
             export_face(name)
@@ -863,6 +903,13 @@ def main(argv: list[str] | None = None) -> int:
                     help="gate pause labels only where the clean audio is DB below the speech (0: off)")
     ap.add_argument("--augment-copies", type=int, default=None, metavar="N",
                     help="augmented copies of each training utterance (default: PipelineConfig's 2)")
+    ap.add_argument("--gate-weighting", default=None, metavar="SPEC",
+                    help="the closure head's frame weights, e.g. margin=0.03,ignore=F+V+W,hard=T+D+N+K+G,"
+                         "hard_w=3,pos_w=2 (stage_c.GateWeighting; default: PipelineConfig's)")
+    ap.add_argument("--s1-real", action=argparse.BooleanOptionalAction, default=None,
+                    help="GRID s1's training utterances learn his real tracked lips (default: PipelineConfig's)")
+    ap.add_argument("--out", type=Path, default=None, metavar="DIR",
+                    help="write the trained model to DIR/<name>.avm, -f32.avm, .onnx (models/ untouched)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     torch.set_num_threads(1)
@@ -898,12 +945,20 @@ def main(argv: list[str] | None = None) -> int:
         if not 0 <= args.quiet_pause_db <= 60:
             ap.error("--quiet-pause-db must be from 0 to 60")
         cfg = replace(cfg, quiet_pause_db=args.quiet_pause_db)
+    if args.gate_weighting is not None:
+        try:
+            GateWeighting.parse(args.gate_weighting)
+        except ValueError as e:
+            ap.error(str(e))
+        cfg = replace(cfg, gate_weighting=args.gate_weighting)
+    if args.s1_real is not None:
+        cfg = replace(cfg, s1_real=args.s1_real)
     t0 = time.time()
     face = load_face()
     if args.step in ("stage-a", "default", "all"):
         stage_a = run_stage_a(cfg, face, force=args.force)
     if args.step in ("default", "all"):
-        run_default(cfg, face, stage_a, loss=args.loss, name=args.name, ship=args.ship)
+        run_default(cfg, face, stage_a, loss=args.loss, name=args.name, ship=args.ship, out_dir=args.out)
     log.info("done in %.0f s", time.time() - t0)
     return 0
 

@@ -5,7 +5,8 @@ test audio, against his tracked lips on the same sentences.
 
 s1 is the reference face, so on his own voice a model of his face should
 move as his lips did. The tracks are ``training/data/s1_test_lips.json``
-(``tools/s1_lips_r.py lips``): per video frame (25 fps, frame k at k/25 s)
+(``tools/s1_lips_r.py lips``): per video frame (25 fps; frame k depicts
+its centre, (k + 1/2)/25 s, as stage A's own tracks do)
 the inner-lip opening and the mouth width from two trackers, the project's
 (the AAM fit of the dlib landmarks: the mouth_open and mouth_width controls,
 used where that fit is valid) and MediaPipe's face mesh. The two disagree
@@ -98,7 +99,7 @@ def check(system: System, lips: dict | None = None, audio: Path = AUDIO) -> dict
     for sid, rec in sorted(lips.items()):
         x, sr = sf.read(audio / f"{sid}.flac", dtype="float64", always_2d=True)
         t, mo, mw = system(resample(x.mean(axis=1), sr))
-        tv = np.arange(len(rec["valid"])) / fps
+        tv = (np.arange(len(rec["valid"])) + 0.5) / fps
         mo_v, mw_v = np.interp(tv, t, mo), np.interp(tv, t, mw)
         for k in TRACKERS:
             ok, o, w = tracked(rec, k)

@@ -113,6 +113,97 @@ def gate_labels(phones: np.ndarray, frame_s: float, min_pause_s: float = 0.15,
     return out
 
 
+@dataclass(frozen=True)
+class GateWeighting:
+    """How much each frame counts in the closure head's cross-entropy
+    (issue 21: the head must say "shut" on /p b m/ and nowhere else).
+
+    - ``margin_s``: frames outside a /p b m/ segment but within this of it
+      count 0: the aligner places segment edges to within a frame or two,
+      and the lips close and open across the edge;
+    - ``ignore``: phones the head is not taught either way (/f v/: the lower
+      lip meets the teeth; /w/: rounded nearly shut); neither metric counts
+      their segments or their neighbours;
+    - ``hard``: phones whose frames count ``hard_weight`` times: the
+      consonants whose audio is nearest a bilabial's (/t d n k g/: a closure
+      elsewhere in the mouth);
+    - ``pos_weight``: /p b m/ frames count this many times.
+
+    The rest head's frames all count 1. The default (all 1, nothing ignored)
+    is the plain cross-entropy of sessions 6 to 8."""
+
+    margin_s: float = 0.0
+    ignore: tuple[str, ...] = ()
+    hard: tuple[str, ...] = ()
+    hard_weight: float = 1.0
+    pos_weight: float = 1.0
+
+    @staticmethod
+    def parse(spec: str) -> "GateWeighting":
+        """``margin=0.03,ignore=F+V+W,hard=T+D+N+K+G,hard_w=3,pos_w=2`` (any subset)."""
+        from .align import PHONES
+
+        kw: dict = {}
+        for item in filter(None, (x.strip() for x in spec.split(","))):
+            key, sep, value = item.partition("=")
+            if not sep:
+                raise ValueError(f"gate weighting {spec!r}: {item!r} is not KEY=VALUE")
+            if key in ("ignore", "hard"):
+                phones = tuple(filter(None, value.upper().split("+")))
+                bad = [q for q in phones if q not in PHONES or q == "SIL"]
+                if bad:
+                    raise ValueError(f"gate weighting {spec!r}: unknown phones {bad}")
+                kw[key] = phones
+            elif key in ("margin", "hard_w", "pos_w"):
+                try:
+                    x = float(value)
+                except ValueError:
+                    raise ValueError(f"gate weighting {spec!r}: {key} must be a number") from None
+                if not (x >= 0 and np.isfinite(x)):
+                    raise ValueError(f"gate weighting {spec!r}: {key} must be >= 0")
+                kw[{"margin": "margin_s", "hard_w": "hard_weight", "pos_w": "pos_weight"}[key]] = x
+            else:
+                raise ValueError(f"gate weighting {spec!r}: unknown key {key!r} "
+                                 "(margin, ignore, hard, hard_w, pos_w)")
+        return GateWeighting(**kw)
+
+    def spec(self) -> str:
+        parts = []
+        if self.margin_s:
+            parts.append(f"margin={self.margin_s:g}")
+        if self.ignore:
+            parts.append("ignore=" + "+".join(self.ignore))
+        if self.hard:
+            parts.append("hard=" + "+".join(self.hard))
+        if self.hard_weight != 1:
+            parts.append(f"hard_w={self.hard_weight:g}")
+        if self.pos_weight != 1:
+            parts.append(f"pos_w={self.pos_weight:g}")
+        return ",".join(parts)
+
+
+def gate_weights(phones: np.ndarray, frame_s: float, weighting: GateWeighting) -> np.ndarray:
+    """(n_out, 2) weights of the gate heads' cross-entropy per frame
+    (:class:`GateWeighting`; the rest head's column is all 1)."""
+    from .align import PHONE_INDEX
+    from .metrics import true_runs
+
+    ph = np.asarray(phones)
+    w = np.ones((len(ph), 2), np.float32)
+    bil = np.isin(ph, [PHONE_INDEX[p] for p in ("P", "B", "M")])
+    if weighting.hard:
+        w[np.isin(ph, [PHONE_INDEX[p] for p in weighting.hard]), 0] = weighting.hard_weight
+    if weighting.ignore:
+        w[np.isin(ph, [PHONE_INDEX[p] for p in weighting.ignore]), 0] = 0.0
+    m = int(np.floor(weighting.margin_s / frame_s + 1e-9))
+    if m > 0:
+        for lo, hi in true_runs(bil):
+            w[max(0, lo - m):lo, 0] = 0.0
+            w[hi:hi + m, 0] = 0.0
+    w[bil, 0] = weighting.pos_weight
+    return w
+
+
 def norm_stats(utts: list[Utt]) -> tuple[np.ndarray, np.ndarray]:
     """Per-cepstrum mean and inverse std over the training utterances."""
     c = np.concatenate([u.raw_ceps for u in utts])
@@ -123,6 +214,10 @@ class Windows:
     """All (window, K_VB targets) examples of a set of utterances, gathered
     from one concatenated feature array on demand.
 
+    Targets per frame: the D z-scored AAM values, then with ``gates`` the two
+    gate labels (:func:`gate_labels`) and, with ``gate_weighting``, their two
+    weights (:func:`gate_weights`), then with ``phones`` the phone index.
+
     Window n of an utterance is centred on MFCC frame n*stride and spans
     frames n*stride-L .. n*stride+R (silence vector before the signal). With
     ``extend=True`` the windows run from n = -K_VB/2 to n_out-1+K_VB/2, as in
@@ -131,7 +226,8 @@ class Windows:
 
     def __init__(self, utts: list[Utt], conf: Conf, mean: np.ndarray, inv_std: np.ndarray,
                  t_mean: np.ndarray, t_std: np.ndarray, extend: bool = False,
-                 gates: bool = False, phones: bool = False, quiet_db: float = 0.0) -> None:
+                 gates: bool = False, phones: bool = False, quiet_db: float = 0.0,
+                 gate_weighting: GateWeighting | None = None) -> None:
         L, K, s, half = conf.left, conf.window, conf.stride, conf.k_vb // 2
         silence = ((reference.silence_cepstra(conf) - mean) * inv_std).astype(np.float32)
         lead = L + half * s  # silence rows before MFCC frame 0
@@ -162,6 +258,8 @@ class Windows:
                         lev = np.interp(np.linspace(0, len(lev) - 1, n_out), np.arange(len(lev)), lev)
                 z_t = np.concatenate([z_t, gate_labels(u.phones, frame_s, level_db=lev, quiet_db=quiet_db)],
                                      axis=1)
+                if gate_weighting is not None:  # then the heads' weights (losses.head_terms weighted=True)
+                    z_t = np.concatenate([z_t, gate_weights(u.phones, frame_s, gate_weighting)], axis=1)
             if phones:  # then the phone index (align.PHONES) of each frame
                 z_t = np.concatenate([z_t, np.asarray(u.phones, np.float32)[:, None]], axis=1)
             targets.append(z_t)
