@@ -143,7 +143,7 @@ def cmd_lips(ids_path: Path, tracks: Path, out: Path) -> None:
                     "project_width": [round(float(v), 5) for v in ctl[:, 1]],
                     "mediapipe_open": fit(mp["open"]), "mediapipe_width": fit(mp["width"])}
     out.parent.mkdir(parents=True, exist_ok=True)
-    doc = {"about": "GRID s1's lips on his test sentences, per video frame (25 fps, frame k at k/25 s): "
+    doc = {"about": "GRID s1's lips on his test sentences, per video frame (25 fps, frame k depicting (k + 1/2)/25 s): "
                     "project_* from the AAM fit of the dlib landmarks (mouth_open and mouth_width controls, "
                     "valid where that fit is clean); mediapipe_* from MediaPipe 0.10.14's face mesh (inner-lip "
                     "pairs 13-14, 82-87, 312-317 and the lip corners 61-291, over the eye-corner distance; "
