@@ -18,6 +18,9 @@ two steps run in two environments:
     .venv/bin/python tools/s1_lips_r.py score out/s1_ids.json out/s1_mediapipe.json
     .venv/bin/python tools/s1_lips_r.py lips out/s1_ids.json out/s1_mediapipe.json training/data/s1_test_lips.json
 
+and the same with ``ids --split val`` for his validation sentences
+(``training/data/s1_val_lips.json``: where models are chosen).
+
 The last step writes what `make eval` checks the models against
 (``avanim_train.s1lips``, committed): per test sentence and video frame, the
 inner-lip opening and the mouth width of both trackers, and where the
@@ -49,14 +52,14 @@ def _training():
     return metrics, pipeline, reference, load_alignment
 
 
-def cmd_ids(out: Path) -> None:
-    """The test sentences and their valid frames; r of the project's own tracks."""
+def cmd_ids(out: Path, split: str = "test") -> None:
+    """The test (or validation) sentences and their valid frames; r of the project's own tracks."""
     metrics, P, reference, load_alignment = _training()
     face = P.load_face()
     align = load_alignment(P.DATA / "align_grid_s1.tsv.gz")
     aam = face.avm_aam()
     ids, per = {}, []
-    for s in P.s1_sentences(face)["test"]:
+    for s in P.s1_sentences(face)[split]:
         ok = np.asarray(s.valid, bool)
         ids[s.id] = ok.tolist()
         if not ok.any():
@@ -127,7 +130,8 @@ def cmd_lips(ids_path: Path, tracks: Path, out: Path) -> None:
     aam = face.avm_aam()
     ids = json.loads(ids_path.read_text())
     mp_tracks = json.loads(tracks.read_text())
-    sents = {s.id: s for s in P.s1_sentences(face)["test"]}
+    all_sents = P.s1_sentences(face)
+    sents = {s.id: s for part in ("train", "val", "test") for s in all_sents.get(part, [])}
     res = {}
     for sid in sorted(ids):
         s = sents[sid]
@@ -143,19 +147,19 @@ def cmd_lips(ids_path: Path, tracks: Path, out: Path) -> None:
                     "project_width": [round(float(v), 5) for v in ctl[:, 1]],
                     "mediapipe_open": fit(mp["open"]), "mediapipe_width": fit(mp["width"])}
     out.parent.mkdir(parents=True, exist_ok=True)
-    doc = {"about": "GRID s1's lips on his test sentences, per video frame (25 fps, frame k depicting (k + 1/2)/25 s): "
+    doc = {"about": "GRID s1's lips on the sentences listed, per video frame (25 fps, frame k depicting (k + 1/2)/25 s): "
                     "project_* from the AAM fit of the dlib landmarks (mouth_open and mouth_width controls, "
                     "valid where that fit is clean); mediapipe_* from MediaPipe 0.10.14's face mesh (inner-lip "
                     "pairs 13-14, 82-87, 312-317 and the lip corners 61-291, over the eye-corner distance; "
                     "null where no face was found). Written by tools/s1_lips_r.py lips.",
            "fps": FPS, "sentences": res}
     out.write_text(json.dumps(doc, separators=(",", ":")) + "\n")
-    print(f"wrote {out}: {len(res)} test sentences")
+    print(f"wrote {out}: {len(res)} sentences")
 
 
 def _print(what: str, p: dict, n: int) -> None:
     print(f"s1's own lips, {what}: closure_hit {p['closure_hit']:.3f}, rest_closed {p['rest_closed']:.3f}, "
-          f"r {p['r']:.3f} ({n} test sentences)")
+          f"r {p['r']:.3f} ({n} sentences)")
 
 
 def main() -> int:
@@ -163,6 +167,7 @@ def main() -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     a = sub.add_parser("ids")
     a.add_argument("out", type=Path)
+    a.add_argument("--split", choices=("test", "val"), default="test")
     a = sub.add_parser("track")
     a.add_argument("ids", type=Path)
     a.add_argument("out", type=Path)
@@ -175,7 +180,7 @@ def main() -> int:
     a.add_argument("out", type=Path)
     args = ap.parse_args()
     if args.cmd == "ids":
-        cmd_ids(args.out)
+        cmd_ids(args.out, args.split)
     elif args.cmd == "track":
         cmd_track(args.ids, args.out)
     elif args.cmd == "lips":

@@ -13,6 +13,14 @@ costs r. For every pause that :func:`metrics.rest_hits` counts: where it is
 (the utterance's first or last segment, or inside) and whether its audio is
 quiet (:func:`metrics.quiet_silences`), with the share that rests shut in each.
 
+It also reports issue 21's ``false_shut`` (:func:`metrics.false_shut_segments`:
+vowels and /t d n s k .../ away from /p b m f v w/ and pauses, fully shut at
+0.05 L) per phone class, with each of the model's gates switched off in
+turn (``--switches``: the closure head, the rest head, the level gate, all
+three): which part of the model shuts the mouth where real lips stay apart.
+And the closure head's precision per phone: of the frames where its pull is
+at least a half, the share on each phone (``/p b m/`` is the right answer).
+
 ``--rest-controls`` reports the controls inside the pauses (of 200 ms or
 more, 50 ms in from each end: where rest_closed looks), clean, with the
 level gate and with it switched off: the issue's "controls at rest".
@@ -86,19 +94,98 @@ def audit(per_utt: list[dict]) -> dict:
             "rest": {k: (float(np.mean(x)), len(x)) for k, x in rest.items()}}
 
 
-def run(models: list[tuple[Path, str]], split: str = "val") -> dict:
+#: The model's parts that can shut the mouth, switched off one at a time
+#: (``None``: all on, as shipped): a gate's ramp moved above every
+#: probability its head reaches, the level gate's lo to 1000 dB.
+SWITCHES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("as shipped", ()),
+    ("closure head off", ("closure",)),
+    ("rest head off", ("rest",)),
+    ("level gate off", ("level",)),
+    ("all three off", ("closure", "rest", "level")),
+)
+#: The ramp that switches a gate head off (above the int8 table's largest
+#: probability, 1 - 2^-17).
+OFF_RAMP = (0.99999, 1.0)
+
+
+def _switched(path: Path, off: tuple[str, ...]):
+    """(times, mouth_open, closure pull) of the model through the core with
+    the parts named in ``off`` switched off; the closure pull is the shipped
+    ramp of the closure head's probability (0 without gates)."""
+    import avanim
+
+    anim = avanim.Animator(str(path))
+    n_gates = anim.n_gates
+    ramps = [anim.gate_ramp(g) for g in range(n_gates)]
+    if "closure" in off and n_gates > 0:
+        anim.set_gate_ramp(0, *OFF_RAMP)
+    if "rest" in off and n_gates > 1:
+        anim.set_gate_ramp(1, *OFF_RAMP)
+    if "level" in off and anim.level_gate is not None:
+        anim.set_level_gate(1000.0, 1001.0)
+
+    def run(x: np.ndarray):
+        anim.reset()
+        fr = anim.animate(x.astype(np.float32), 16000)
+        return fr.time_s, fr.mouth_open.astype(np.float64)
+    return run, ramps
+
+
+def closure_precision(path: Path, utts, bank) -> dict:
+    """The closure head's precision per phone: of the output frames where its
+    pull (the model's own ramp of the head's probability) is at least 0.5, the
+    share on each aligned phone, and the share on /p b m/ or within 30 ms of
+    one (the aligner's edges). The probabilities come from the float
+    reference (reference.run) of the model's -f32 twin when it is beside it,
+    else of the file itself."""
+    from . import reference
+    from .avm import read_avm
+
+    f32 = path.with_name(path.stem + "-f32.avm")
+    model = read_avm((f32 if f32.exists() else path).read_bytes())
+    if model.gates is None:
+        return {}
+    from . import realeval
+
+    lo, hi = float(model.gates.lo[0]), float(model.gates.hi[0])
+    by_cond: dict[str, dict[str, int]] = {}
+    near: dict[str, list[bool]] = {}
+    for u in utts:
+        x = realeval.load_signal(u, bank)
+        fr = reference.run(model, x, dtype=np.float32)
+        p = 1.0 / (1.0 + np.exp(-fr.gate_logits[:, 0].astype(np.float64)))
+        w = np.clip((p - lo) / (hi - lo), 0.0, 1.0)
+        segs = metrics.segments_seconds(u.segments)
+        counts = by_cond.setdefault(u.condition, {})
+        for t in fr.time_s[w >= 0.5]:
+            ph = next((q for s0, s1, q in segs if s0 <= t < s1), SIL)
+            counts[ph] = counts.get(ph, 0) + 1
+            close = any(q in BILABIALS and s0 - 0.03 <= t < s1 + 0.03 for s0, s1, q in segs)
+            near.setdefault(u.condition, []).append(close)
+    out = {}
+    for cond, counts in by_cond.items():
+        n = sum(counts.values())
+        out[cond] = {"n_frames": n, "precision": float(np.mean(near[cond])) if near.get(cond) else float("nan"),
+                     "by_phone": {q: (c / n, c) for q, c in sorted(counts.items(), key=lambda kv: -kv[1])}}
+    return out
+
+
+def run(models: list[tuple[Path, str]], split: str = "val", switches: bool = False,
+        precision: bool = False) -> dict:
     from . import realeval
 
     utts = realeval.eval_set(split)
     bank = realeval.babble_bank()
     out: dict = {}
     quiet: dict[str, list[bool]] = {}
+    signals: dict[str, np.ndarray] = {}
     for path, label in models:
-        system = realeval.avm_system(path)
+        system, _ = _switched(path, ())
         per: dict[str, list[dict]] = {}
         for u in utts:
             segs = metrics.segments_seconds(u.segments)
-            x = realeval.load_signal(u, bank)
+            x = signals.setdefault(f"{u.id}/{u.condition}", realeval.load_signal(u, bank))
             if u.id not in quiet:
                 quiet[u.id] = realeval.quiet_pauses(u, x)
             t, v = system(x)
@@ -109,6 +196,21 @@ def run(models: list[tuple[Path, str]], split: str = "val") -> dict:
                 {"false": false_closures(t, v, segs, L), "rests": metrics.rest_hits(t, v, segs, L),
                  "quiet": quiet[u.id], "places": pause_places(segs)})
         out[label] = {cond: audit(recs) for cond, recs in per.items()}
+        for tag, off in (SWITCHES if switches else SWITCHES[:1]):
+            sw, _ = _switched(path, off)
+            fs: dict[str, list[dict]] = {}
+            for u in utts:
+                segs = metrics.segments_seconds(u.segments)
+                t, v = sw(signals[f"{u.id}/{u.condition}"])
+                fs.setdefault(u.condition, []).append(metrics.real_voice(t, v, segs))
+            for cond, recs in fs.items():
+                pooled = metrics.real_voice_pooled(recs)
+                out[label][cond].setdefault("false_shut", {})[tag] = {
+                    k: pooled[k] for k in ("false_shut", "n_open", "false_by_class", "closure_hit", "rest_closed",
+                                           "level")}
+        if precision:
+            for cond, pr in closure_precision(path, utts, bank).items():
+                out[label][cond]["closure_precision"] = pr
     return out
 
 
@@ -229,6 +331,41 @@ def rest_controls(path: Path, split: str = "val") -> dict:
     return out
 
 
+def targets_audit(split: str = "train", prior: bool = True) -> dict[str, dict]:
+    """Are stage B's targets as clean as the ceiling? The real-voice figures
+    (closure_hit, rest_closed, false_shut, L) of the targets themselves, per
+    corpus source, over the clean utterances of ``split`` of the training
+    corpus, against the corpus's own alignments: where the targets shut the
+    mouth inside vowels or on /t d n/, so will a model that learns them."""
+    from . import corpus, reference
+    from .pipeline import PipelineConfig, load_face, load_prior, model_conf
+    from .stage_a import PhoneToAam
+    from .stage_c import output_times
+    from .pipeline import WORK
+
+    face = load_face()
+    stage_a = PhoneToAam.load(str(WORK / "models" / "stage_a.pt"))
+    pri = load_prior(face) if prior else None
+    conf = model_conf(PipelineConfig(), face.n_aam)
+    aam = face.avm_aam()
+    per: dict[str, list[dict]] = {}
+    for e in corpus.load_manifest():
+        if e["split"] != split:
+            continue
+        segs10 = corpus.load_phones(e)
+        times = output_times(conf, int(e.get("n_samples") or round(segs10[-1][1] * 160)))
+        if len(times) < 2:
+            continue
+        a = stage_a.predict_times(segs10, times)
+        if pri is not None:
+            a = pri.apply(a, segs10, times)
+        mo = reference.synthesize(aam, a.astype(np.float64))[1][:, 0]
+        per.setdefault(str(e["source"]), []).append(metrics.real_voice(times, mo, metrics.segments_seconds(segs10)))
+    out = {src: metrics.real_voice_pooled(recs) for src, recs in sorted(per.items())}
+    out["all"] = metrics.real_voice_pooled(r for recs in per.values() for r in recs)
+    return out
+
+
 def report(results: dict) -> str:
     lines = []
     for label, conds in results.items():
@@ -238,19 +375,48 @@ def report(results: dict) -> str:
             lines += [f"{label} [{cond}]: shut in the middle of {a['false_closure']:.2f} of "
                       f"{a['n_segments']} non-bilabial segments; by phone: {top}",
                       f"{label} [{cond}]: rest by place and audio: {rest}"]
+            for tag, f in a.get("false_shut", {}).items():
+                cls = ", ".join(f"{c} {x:.2f} ({n})" for c, (x, n) in f["false_by_class"].items())
+                lines.append(f"{label} [{cond}, {tag}]: false_shut {f['false_shut']:.3f} of {f['n_open']} "
+                             f"(closure {f['closure_hit']:.3f}, rest {f['rest_closed']:.3f}, L {f['level']:.2f}); "
+                             f"by class: {cls}")
+            pr = a.get("closure_precision")
+            if pr:
+                top = ", ".join(f"{q} {x:.2f}" for q, (x, _) in list(pr["by_phone"].items())[:10])
+                lines.append(f"{label} [{cond}]: the closure head pulls at least half way on {pr['n_frames']} "
+                             f"frames, {pr['precision']:.2f} of them on or within 30 ms of /p b m/; by phone: {top}")
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m avanim_train.gateaudit", description=__doc__.split("\n")[0])
-    ap.add_argument("--models", nargs="+", required=True, metavar="PATH[=LABEL]")
+    ap.add_argument("--models", nargs="+", default=None, metavar="PATH[=LABEL]")
     ap.add_argument("--split", choices=("val", "test"), default="val")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--switches", action="store_true",
+                    help="false_shut with each gate (closure, rest, level) switched off in turn")
+    ap.add_argument("--precision", action="store_true",
+                    help="the closure head's precision per phone (float reference: slower)")
+    ap.add_argument("--targets", choices=("train", "val", "test"), default=None,
+                    help="the real-voice figures of stage B's targets on that split of the training corpus "
+                         "(needs training/work), then stop")
     ap.add_argument("--rest-controls", action="store_true",
                     help="the controls inside the pauses (clean), with and without the level gate, then stop")
     ap.add_argument("--level-figure", type=Path, default=None, metavar="PNG",
                     help="draw the first model's level gate on one utterance of --split, then stop")
     args = ap.parse_args(argv)
+    if args.targets:
+        res_t = targets_audit(args.targets)
+        for src, m in res_t.items():
+            cls = ", ".join(f"{c} {x:.3f} ({n})" for c, (x, n) in m["false_by_class"].items())
+            print(f"stage B targets [{args.targets}, {src}]: closure {m['closure_hit']:.3f} ({m['n_bilabial']}), "
+                  f"rest {m['rest_closed']:.3f}, false_shut {m['false_shut']:.3f} of {m['n_open']}, L {m['level']:.2f}; "
+                  f"{cls}")
+        if args.json:
+            args.json.write_text(json.dumps(res_t, indent=1) + "\n")
+        return 0
+    if not args.models:
+        ap.error("--models is needed (except with --targets)")
     models = []
     for spec in args.models:
         path, _, label = spec.partition("=")
@@ -267,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.level_figure:
         print(f"wrote {level_figure(models[0][0], args.level_figure, args.split)}")
         return 0
-    res = run(models, args.split)
+    res = run(models, args.split, switches=args.switches, precision=args.precision)
     if not res:
         print("gateaudit: no utterances", file=sys.stderr)
         return 1

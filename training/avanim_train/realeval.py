@@ -6,6 +6,9 @@ open on vowels, for speakers nobody trained or tuned on?
     python -m avanim_train.realeval --ceiling            # + stage A targets (needs training/work)
     python -m avanim_train.realeval --json out.json      # the numbers as JSON (the card reads them)
 
+It also checks the models against GRID s1's own tracked lips on his test
+(or validation) sentences (:mod:`avanim_train.s1lips`; ``--no-s1`` skips it).
+
 The material is real speech with phone alignments (pocketsphinx forced
 alignment of the given words; training/data/align_*.tsv.gz):
 
@@ -439,6 +442,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ceiling", action="store_true", help="also stage A's targets (needs training/work/models/stage_a.pt)")
     ap.add_argument("--no-envelope", action="store_true")
     ap.add_argument("--limit", type=int, default=None, help="at most N utterances per condition (quick look)")
+    ap.add_argument("--no-s1", action="store_true",
+                    help="skip the check against GRID s1's own tracked lips (avanim_train.s1lips)")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here")
     ap.add_argument("--card", action="store_true",
                     help="write the card's Real voices section from --json (test) and --ablations (val)")
@@ -494,13 +499,31 @@ def main(argv: list[str] | None = None) -> int:
     if args.figure:
         systems = {"envelope": envelope_system, **{label: avm_system(path) for path, label in models}}
         print(f"wrote {figure(utts, systems, args.figure, bank)}")
+    s1_lips = None
+    if not args.no_s1:
+        from . import s1lips
+
+        lips = s1lips.load_lips(args.split)
+        s1_lips = {"s1's two trackers": s1lips.own_lips(lips)}
+        if not args.no_envelope:
+            s1_lips["envelope follower"] = s1lips.check(s1lips.envelope_system, lips)
+        for path, label in models:
+            s1_lips[label] = s1lips.check(s1lips.avm_system(path), lips)
     n_clean = sum(u.condition == "clean" for u in utts)
     print(f"real voices, {args.split} speakers: {n_clean} utterances "
           f"({len({u.speaker for u in utts})} speakers), clean and babble at 10 dB")
     print(report(results))
+    if s1_lips is not None:
+        from . import s1lips
+
+        print(f"\nagainst GRID s1's own tracked lips on his {len(lips)} {args.split} sentences "
+              "(r of mouth_open and of mouth_width; shut_open: fully shut where his lips are clearly open)")
+        print(s1lips.report(s1_lips))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         extra = {"s1_stage_a": s1} if args.ceiling else {}
+        if s1_lips is not None:
+            extra["s1_lips"] = s1_lips
         args.json.write_text(json.dumps({"split": args.split, "n_utterances": n_clean, "results": results, **extra},
                                         indent=1, default=float) + "\n")
     return 0

@@ -1,11 +1,13 @@
 """The check against GRID s1's own lips (issue 21): a model driven by s1's
 test audio, against his tracked lips on the same sentences.
 
-    python -m avanim_train.s1lips models/default.avm [more.avm ...]
+    python -m avanim_train.s1lips models/default.avm [more.avm ...]          # his test sentences
+    python -m avanim_train.s1lips --split val M.avm                           # his validation sentences
 
 s1 is the reference face, so on his own voice a model of his face should
 move as his lips did. The tracks are ``training/data/s1_test_lips.json``
-(``tools/s1_lips_r.py lips``): per video frame (25 fps; frame k depicts
+(and ``s1_val_lips.json`` for his validation sentences, where models are
+chosen; ``tools/s1_lips_r.py lips``): per video frame (25 fps; frame k depicts
 its centre, (k + 1/2)/25 s, as stage A's own tracks do)
 the inner-lip opening and the mouth width from two trackers, the project's
 (the AAM fit of the dlib landmarks: the mouth_open and mouth_width controls,
@@ -37,7 +39,7 @@ import numpy as np
 from . import metrics
 
 ROOT = Path(__file__).resolve().parents[2]
-LIPS = ROOT / "training" / "data" / "s1_test_lips.json"
+DATA = ROOT / "training" / "data"
 AUDIO = ROOT.parent / "shared" / "data" / "grid-s1" / "audio"
 TRACKERS = ("project", "mediapipe")
 #: "clearly open": above this fraction of the lips' 90th percentile
@@ -49,8 +51,13 @@ SHUT_FRACTION = 0.05
 System = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
-def load_lips(path: Path = LIPS) -> dict:
-    doc = json.loads(path.read_text())
+def load_lips(split: str = "test", path: Path | None = None) -> dict:
+    """The tracked lips of s1's ``split`` sentences (or of the file ``path``)."""
+    if path is None:
+        if split not in ("test", "val"):
+            raise ValueError(f"split must be test or val, not {split!r}")
+        path = DATA / f"s1_{split}_lips.json"
+    doc = json.loads(Path(path).read_text())
     out = {}
     for sid, d in doc["sentences"].items():
         rec = {"valid": np.asarray(d["valid"], bool)}
@@ -174,15 +181,16 @@ def report(results: dict[str, dict[str, dict]]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m avanim_train.s1lips", description=__doc__.split("\n")[0])
     ap.add_argument("models", nargs="*", metavar="PATH[=LABEL]")
+    ap.add_argument("--split", choices=("test", "val"), default="test")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
-    lips = load_lips()
+    lips = load_lips(args.split)
     results: dict[str, dict[str, dict]] = {"s1's two trackers": own_lips(lips),
                                            "envelope follower": check(envelope_system, lips)}
     for spec in args.models:
         path, _, label = spec.partition("=")
         results[label or Path(path).name] = check(avm_system(Path(path)), lips)
-    print(f"GRID s1's own lips on his {len(lips)} test sentences (training/data/s1_test_lips.json)")
+    print(f"GRID s1's own lips on his {len(lips)} {args.split} sentences (training/data/s1_{args.split}_lips.json)")
     print(report(results))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
