@@ -77,3 +77,46 @@ def test_speed_perturb_scales_the_timings_with_the_audio():
         else:
             assert s == segs and y is x
     assert 2 <= changed <= 10  # about half of the draws perturb
+
+
+def _floored(floor: float = 0.1) -> ArticulatoryPrior:
+    # mouth_open = |a[0]|: x_p = 0, y_p = a0, x_q = y_q = 0 (rows: mean, basis)
+    rows = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    return ArticulatoryPrior(closed=np.array([0.0, 0.0]), rest=np.array([0.0, -2.0]), taper_s=0.04, ramp_s=0.06,
+                             min_pause_s=0.15, mouth_rows=rows, mouth_range=(0.0, 1.0), floor=floor,
+                             open_pose=np.array([0.5, 1.0]), floor_taper_s=0.02)
+
+
+def test_floor_weights_hold_across_a_run_of_open_segments():
+    # SIL 0-0.2, AA 0.2-0.5, T 0.5-0.6, IY 0.6-0.8, F 0.8-0.9, AA 0.9-1.0
+    segs = [(0, 20, "SIL"), (20, 50, "AA"), (50, 60, "T"), (60, 80, "IY"), (80, 90, "F"), (90, 100, "AA")]
+    t = np.array([0.1, 0.2, 0.21, 0.35, 0.5, 0.6, 0.79, 0.8, 0.85, 0.95])
+    w = _floored().floor_weights(segs, t)
+    # 10 ms into the run (half the 20 ms taper) 0.5; the AA/T and T/IY edges are
+    # inside the run: 1; 10 ms before the /f/: 0.5; the /f/ and the pause: 0;
+    # the last AA (0.9-1.0) is its own run, 50 ms from both its ends: 1
+    assert w == pytest.approx([0, 0, 0.5, 1, 1, 1, 0.5, 0, 0, 1])
+
+
+def test_floor_lifts_only_what_is_below_it():
+    segs = [(0, 20, "SIL"), (20, 50, "AA"), (50, 60, "T"), (60, 80, "IY"), (80, 100, "SIL")]
+    t = np.array([0.1, 0.35, 0.55, 0.7])
+    a = np.array([[0.3, 0.0], [0.02, 0.0], [0.0, 0.0], [0.3, 0.0]])
+    out = _floored().apply(a, segs, t)
+    # the pause goes to the rest pose; the shut AA frame is lifted along the
+    # line to the open pose until mouth_open = 0.1: a0 = 0.02 + k * 0.48 = 0.1,
+    # k = 1/6, so a1 = 1/6; the shut /t/: k = 0.2; the open IY stays
+    assert out[0] == pytest.approx([0.0, -2.0])
+    assert out[1] == pytest.approx([0.1, 1 / 6])
+    assert out[2] == pytest.approx([0.1, 0.2])
+    assert out[3] == pytest.approx([0.3, 0.0])
+    # off: nothing lifted
+    assert _floored(0.0).apply(a, segs, t)[1] == pytest.approx([0.02, 0.0])
+
+
+def test_save_and_load_keep_the_floor(tmp_path):
+    p = _floored(0.12)
+    p.save(tmp_path / "prior.npz")
+    q = ArticulatoryPrior.load(tmp_path / "prior.npz")
+    assert q.floor == pytest.approx(0.12) and q.floor_taper_s == pytest.approx(0.02)
+    assert np.array_equal(q.open_pose, p.open_pose)

@@ -331,7 +331,7 @@ def rest_controls(path: Path, split: str = "val") -> dict:
     return out
 
 
-def targets_audit(split: str = "train", prior: bool = True) -> dict[str, dict]:
+def targets_audit(split: str = "train", prior: bool = True, floor: float | None = None) -> dict[str, dict]:
     """Are stage B's targets as clean as the ceiling? The real-voice figures
     (closure_hit, rest_closed, false_shut, L) of the targets themselves, per
     corpus source, over the clean utterances of ``split`` of the training
@@ -345,7 +345,7 @@ def targets_audit(split: str = "train", prior: bool = True) -> dict[str, dict]:
 
     face = load_face()
     stage_a = PhoneToAam.load(str(WORK / "models" / "stage_a.pt"))
-    pri = load_prior(face) if prior else None
+    pri = load_prior(face, floor=floor) if prior else None
     conf = model_conf(PipelineConfig(), face.n_aam)
     aam = face.avm_aam()
     per: dict[str, list[dict]] = {}
@@ -400,13 +400,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--targets", choices=("train", "val", "test"), default=None,
                     help="the real-voice figures of stage B's targets on that split of the training corpus "
                          "(needs training/work), then stop")
+    ap.add_argument("--floor", type=float, default=None,
+                    help="with --targets: the prior's opening floor (default: PipelineConfig's)")
     ap.add_argument("--rest-controls", action="store_true",
                     help="the controls inside the pauses (clean), with and without the level gate, then stop")
     ap.add_argument("--level-figure", type=Path, default=None, metavar="PNG",
                     help="draw the first model's level gate on one utterance of --split, then stop")
     args = ap.parse_args(argv)
     if args.targets:
-        res_t = targets_audit(args.targets)
+        res_t = targets_audit(args.targets, floor=args.floor)
         for src, m in res_t.items():
             cls = ", ".join(f"{c} {x:.3f} ({n})" for c, (x, n) in m["false_by_class"].items())
             print(f"stage B targets [{args.targets}, {src}]: closure {m['closure_hit']:.3f} ({m['n_bilabial']}), "

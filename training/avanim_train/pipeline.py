@@ -75,6 +75,9 @@ class PipelineConfig:
     #: of his video, where it is valid) instead of stage B's targets: on the
     #: reference speaker's own voice the model should move as his lips did.
     s1_real: bool = False
+    #: The articulatory prior's opening floor (stage_a.ArticulatoryPrior.floor,
+    #: mouth_open units; 0: off, as until session 8).
+    prior_floor: float = 0.0
 
 
 # ------------------------------------------------------------------- the AAM
@@ -187,11 +190,14 @@ GATE_RAMPS = ((0.01, 0.05), (0.2, 0.6))
 LEVEL_GATE = dict(pose=1, half=5, decay=0.01, rise=2.0, lo=10.0, hi=15.0)
 
 
-def load_prior(face: FaceModel, gate: tuple[float, float] = PRIOR_GATE) -> ArticulatoryPrior:
+def load_prior(face: FaceModel, gate: tuple[float, float] = PRIOR_GATE, floor: float | None = None) -> ArticulatoryPrior:
     """Stage B's articulatory prior (stage_a.ArticulatoryPrior) from s1's
     training sentences: ``closed`` is the mean AAM vector of the tighter half
     of his bilabial closures (the most closed frame of each /p b m/), ``rest``
-    that of the shut half of the frames inside his long pauses."""
+    that of the shut half of the frames inside his long pauses; with an
+    opening ``floor`` (default: PipelineConfig's ``prior_floor``), the open
+    pose is the mean of his speech frames (no pause, no /p b m/) whose
+    mouth_open lies in OPEN_POSE_RANGE."""
     from .stage_a import video_frame_times
 
     train_ids = set(load_splits()["grid-s1"]["train"])
@@ -213,11 +219,38 @@ def load_prior(face: FaceModel, gate: tuple[float, float] = PRIOR_GATE) -> Artic
     tight = d_closed_a <= np.median(d_closed_a)
     rest_v, rest_d = _s1_rest_frames(face, train_ids)
     shut = rest_d <= np.percentile(rest_d, 50)
+    floor = PipelineConfig().prior_floor if floor is None else float(floor)
     prior = ArticulatoryPrior(closed=closed_a[tight].mean(0), rest=rest_v[shut].mean(0),
-                              mouth_rows=face.mouth_rows(), mouth_range=(c.lo, c.hi), gate=gate)
+                              mouth_rows=face.mouth_rows(), mouth_range=(c.lo, c.hi), gate=gate,
+                              floor=floor, open_pose=_s1_open_pose(face, train_ids) if floor > 0 else None)
     log.info("articulatory prior: closed pose from %d closures, rest pose from %d pause frames",
              int(tight.sum()), int(shut.sum()))
     return prior
+
+
+#: mouth_open of the s1 speech frames averaged into the opening floor's pose.
+OPEN_POSE_RANGE = (0.25, 0.45)
+
+
+def _s1_open_pose(face: FaceModel, ids) -> np.ndarray:
+    """The mean AAM vector of s1's clean speech frames (not in a pause or a
+    /p b m/) whose mouth_open lies in OPEN_POSE_RANGE: his moderately open
+    mouth, the pose the prior's opening floor lifts towards."""
+    from .stage_a import video_frame_times
+
+    align = load_alignment(DATA / "align_grid_s1.tsv.gz")
+    c = face.controls[0]
+    keep = [PHONES.index(p) for p in PHONES if p not in ("SIL", "P", "B", "M")]
+    vecs = []
+    for sid, (a, valid) in face.tracks.items():
+        if sid not in align or sid not in ids:
+            continue
+        lm = face.landmarks(a.astype(np.float64)).reshape(len(a), -1, 2)
+        m = (np.linalg.norm(lm[:, c.p] - lm[:, c.q], axis=1) - c.lo) / (c.hi - c.lo)
+        ph = phones_at(align[sid], video_frame_times(len(a)))
+        ok = valid & np.isin(ph, keep) & (m >= OPEN_POSE_RANGE[0]) & (m <= OPEN_POSE_RANGE[1])
+        vecs.append(a[ok].astype(np.float64))
+    return np.concatenate(vecs).mean(0)
 
 
 def _closure_calibrated(face: FaceModel) -> Control:
@@ -688,8 +721,8 @@ def corpus_sets(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
         libri = babble_bank(training=True)
         babble = aug.BabbleBank(babble.signals + libri.signals, babble.speakers + libri.speakers)
     by["train"] = keep_real_majority(by["train"], cfg.tts_keep)
-    prior = load_prior(face) if cfg.prior else None
-    suffix = "" if prior is None else "-prior"
+    prior = load_prior(face, floor=cfg.prior_floor) if cfg.prior else None
+    suffix = "" if prior is None else "-prior" + (f"-floor{cfg.prior_floor:g}" if cfg.prior_floor > 0 else "")
     if cfg.tts_keep < 1:
         suffix += f"-tts{cfg.tts_keep:g}"
     train_suffix = suffix + (f"-sp{cfg.speed_perturb:g}" if cfg.speed_perturb else "")
@@ -762,6 +795,7 @@ def run_default(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
         "articulatory_prior": cfg.prior, "tts_keep": cfg.tts_keep, "speed_perturb": cfg.speed_perturb,
         "babble_libri": cfg.babble_libri, "augment_copies": cfg.augment_copies,
         "quiet_pause_db": cfg.quiet_pause_db, "gate_weighting": cfg.gate_weighting, "s1_real": cfg.s1_real,
+        "prior_floor": cfg.prior_floor,
         "train_utterances_by_source": {src: sum(u.source == src and u.condition == "clean" for u in sets["train"])
                                        for src in sorted({u.source for u in sets["train"]})},
         "created": time.strftime("%Y-%m-%d"),
@@ -908,6 +942,9 @@ def main(argv: list[str] | None = None) -> int:
                          "hard_w=3,pos_w=2 (stage_c.GateWeighting; default: PipelineConfig's)")
     ap.add_argument("--s1-real", action=argparse.BooleanOptionalAction, default=None,
                     help="GRID s1's training utterances learn his real tracked lips (default: PipelineConfig's)")
+    ap.add_argument("--prior-floor", type=float, default=None, metavar="M",
+                    help="the articulatory prior's opening floor on vowels and open consonants (mouth_open; "
+                         "0: off; default: PipelineConfig's)")
     ap.add_argument("--out", type=Path, default=None, metavar="DIR",
                     help="write the trained model to DIR/<name>.avm, -f32.avm, .onnx (models/ untouched)")
     args = ap.parse_args(argv)
@@ -951,6 +988,10 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             ap.error(str(e))
         cfg = replace(cfg, gate_weighting=args.gate_weighting)
+    if args.prior_floor is not None:
+        if not 0 <= args.prior_floor < 1:
+            ap.error("--prior-floor must lie in [0, 1)")
+        cfg = replace(cfg, prior_floor=args.prior_floor)
     if args.s1_real is not None:
         cfg = replace(cfg, s1_real=args.s1_real)
     t0 = time.time()

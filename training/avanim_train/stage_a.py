@@ -264,6 +264,18 @@ class ArticulatoryPrior:
     mouth_rows: np.ndarray | None = None
     mouth_range: tuple[float, float] = (0.0, 1.0)
     gate: tuple[float, float] = (0.0, 0.0)
+    #: The opening floor (issue 21): inside vowels and the consonants where
+    #: real lips stay apart (metrics.VOWELS, metrics.OPEN_CONSONANTS), a
+    #: target whose mouth_open is below ``floor`` is pulled towards
+    #: ``open_pose`` (s1's own moderately open speech frames) until it
+    #: reaches it, 0 at the segment's edges rising over ``floor_taper_s``.
+    #: Stage A extrapolates phones GRID's grammar barely has (/dh/ only in
+    #: "with", /th/ in "three", both shut in s1's dlib tracks) and left half
+    #: of them shut; every English "the" then taught the audio model to clack.
+    #: 0: off. Needs ``mouth_rows``.
+    floor: float = 0.0
+    open_pose: np.ndarray | None = None
+    floor_taper_s: float = 0.02
 
     @staticmethod
     def _cosine(x: np.ndarray) -> np.ndarray:
@@ -297,6 +309,31 @@ class ArticulatoryPrior:
                 w_r = np.maximum(w_r, np.where(inside, ramp, 0.0))
         return w_c, w_r
 
+    def floor_weights(self, segments: list[Segment], times_s: np.ndarray) -> np.ndarray:
+        """Where the opening floor holds, at each time: 1 inside every run of
+        consecutive vowel and open-consonant segments, falling to 0 over
+        ``floor_taper_s`` at the run's ends (where it meets a pause, /p b m/,
+        /f v w/ or the utterance's edge: those may rightly be shut)."""
+        from .metrics import OPEN_CONSONANTS, VOWELS
+
+        t = np.asarray(times_s, np.float64)
+        w = np.zeros_like(t)
+        runs: list[list[float]] = []
+        for s, e, p in segments:
+            if p in VOWELS or p in OPEN_CONSONANTS:
+                if runs and abs(runs[-1][1] - s / 100.0) < 1e-9:
+                    runs[-1][1] = e / 100.0
+                else:
+                    runs.append([s / 100.0, e / 100.0])
+            elif runs and runs[-1][1] > -1:
+                runs.append([-1.0, -1.0])  # a break: the next open segment starts a new run
+        for s_s, e_s in runs:
+            if s_s < 0:
+                continue
+            inside = np.minimum(t - s_s, e_s - t)
+            w = np.maximum(w, np.where(inside >= 0, self._cosine(inside / self.floor_taper_s), 0.0))
+        return w
+
     def apply(self, aam: np.ndarray, segments: list[Segment], times_s: np.ndarray) -> np.ndarray:
         """Stage A's AAM trajectory at ``times_s`` with the prior imposed."""
         w_c, w_r = self.weights(segments, times_s)
@@ -306,6 +343,13 @@ class ArticulatoryPrior:
             w_c, w_r = w_c * g, w_r * g
         a = a + w_c[:, None] * (self.closed[None, :] - a)
         a = a + w_r[:, None] * (self.rest[None, :] - a)
+        if self.floor > 0 and self.open_pose is not None and self.mouth_rows is not None:
+            # where the closure and rest pulls leave the frame alone
+            w_f = self.floor_weights(segments, times_s) * (1.0 - w_c) * (1.0 - w_r)
+            m = self.mouth_open(a)
+            m_open = float(self.mouth_open(self.open_pose[None, :])[0])
+            lift = np.clip((self.floor - m) / np.maximum(m_open - m, 1e-6), 0.0, 1.0) * w_f
+            a = a + lift[:, None] * (self.open_pose[None, :] - a)
         return a.astype(np.asarray(aam).dtype)
 
     def mouth_open(self, a: np.ndarray) -> np.ndarray:
@@ -318,12 +362,18 @@ class ArticulatoryPrior:
 
     def save(self, path) -> None:
         np.savez(path, closed=self.closed, rest=self.rest,
-                 params=np.array([self.taper_s, self.ramp_s, self.min_pause_s, *self.mouth_range, *self.gate]),
-                 mouth_rows=self.mouth_rows if self.mouth_rows is not None else np.zeros((0, 0)))
+                 params=np.array([self.taper_s, self.ramp_s, self.min_pause_s, *self.mouth_range, *self.gate,
+                                  self.floor, self.floor_taper_s]),
+                 mouth_rows=self.mouth_rows if self.mouth_rows is not None else np.zeros((0, 0)),
+                 open_pose=self.open_pose if self.open_pose is not None else np.zeros(0))
 
     @classmethod
     def load(cls, path) -> "ArticulatoryPrior":
         z = np.load(path)
-        taper, ramp, min_pause, lo, hi, g0, g1 = (float(v) for v in z["params"])
+        params = [float(v) for v in z["params"]]
+        taper, ramp, min_pause, lo, hi, g0, g1 = params[:7]
+        floor, floor_taper = (params[7], params[8]) if len(params) >= 9 else (0.0, 0.02)
         rows = z["mouth_rows"] if z["mouth_rows"].size else None
-        return cls(z["closed"], z["rest"], taper, ramp, min_pause, rows, (lo, hi), (g0, g1))
+        open_pose = z["open_pose"] if "open_pose" in z.files and z["open_pose"].size else None
+        return cls(z["closed"], z["rest"], taper, ramp, min_pause, rows, (lo, hi), (g0, g1), floor, open_pose,
+                   floor_taper)
