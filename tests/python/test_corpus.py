@@ -237,6 +237,23 @@ def test_random_chain_deterministic_and_time_preserving(speech: list[np.ndarray]
     assert info != info3 or not np.array_equal(y, y3)
 
 
+def test_babble_chain_always_has_talkers_behind(speech: list[np.ndarray], bank: G.BabbleBank) -> None:
+    """"random_babble": every draw has a babble step at 0 to 20 dB, measured
+    on the result (the other steps come and go as in the random chain)."""
+    x = speech[0]
+    for seed in range(20):
+        y, info = G.augment(x, seed, "random_babble", babble=bank)
+        noise = [st for st in info["steps"] if st["op"] == "noise"]
+        assert len(noise) == 1 and noise[0]["type"] == "babble"
+        assert 0.0 <= noise[0]["snr_db"] <= 20.0
+        assert y.shape == x.shape
+        y2, info2 = G.augment(x, seed, "random_babble", babble=bank)
+        assert np.array_equal(y, y2) and info == info2
+    # without a bank the babble becomes pink noise, as for the random chain
+    _, info = G.augment(x, 3, "random_babble")
+    assert [st["type"] for st in info["steps"] if st["op"] == "noise"] == ["pink"]
+
+
 def test_rir_peak_at_zero_and_gain_clips() -> None:
     rng = np.random.default_rng(0)
     for rt60 in (0.1, 0.3, 0.6):

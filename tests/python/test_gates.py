@@ -286,6 +286,12 @@ def test_gate_weights_margin_ignore_hard_pos() -> None:
     want[8] = 0.0                      # /f/
     np.testing.assert_array_equal(w[:, 0], want)
     np.testing.assert_array_equal(w[:, 1], np.ones(15))
+    # the source's weight multiplies both heads' columns
+    ws = gate_weights(phones, 0.03, GateWeighting(tts_weight=0.5, real_weight=3.0, s1_weight=2.0), "tts-flite")
+    np.testing.assert_array_equal(ws, np.full((15, 2), 0.5))
+    for src, k in (("speechocean762", 3.0), ("wakeword", 3.0), ("grid-s1", 2.0)):
+        np.testing.assert_array_equal(gate_weights(phones, 0.03, GateWeighting(tts_weight=0.5, real_weight=3.0,
+                                                                               s1_weight=2.0), src), np.full((15, 2), k))
     # a margin shorter than a frame ignores nothing; 60 ms two frames
     assert (gate_weights(phones, 0.03, GateWeighting(margin_s=0.02))[:, 0] == 1).all()
     w2 = gate_weights(phones, 0.03, GateWeighting(margin_s=0.06))[:, 0]
@@ -295,8 +301,8 @@ def test_gate_weights_margin_ignore_hard_pos() -> None:
 def test_gate_weighting_spec_round_trip_and_refusals() -> None:
     from avanim_train.stage_c import GateWeighting
 
-    g = GateWeighting.parse("margin=0.03,ignore=f+v+W,hard=T+D,hard_w=3,pos_w=2")
-    assert g == GateWeighting(0.03, ("F", "V", "W"), ("T", "D"), 3.0, 2.0)
+    g = GateWeighting.parse("margin=0.03,ignore=f+v+W,hard=T+D,hard_w=3,pos_w=2,tts_w=0.5,real_w=4")
+    assert g == GateWeighting(0.03, ("F", "V", "W"), ("T", "D"), 3.0, 2.0, tts_weight=0.5, real_weight=4.0)
     assert GateWeighting.parse(g.spec()) == g
     assert GateWeighting.parse("") == GateWeighting() and GateWeighting().spec() == ""
     for bad, msg in (("margin", "KEY=VALUE"), ("hard=T+XX", "unknown phones"), ("ignore=SIL", "unknown phones"),

@@ -25,6 +25,7 @@ a dict of what was applied. A spec is one of:
 
 * ``None``, ``"clean"`` or ``[]``: nothing;
 * ``"random"``: a random chain (:data:`RANDOM_CHAIN`);
+* ``"random_babble"``: the same with babble always (:data:`BABBLE_CHAIN`);
 * the name of a test condition (:data:`TEST_CONDITIONS`, e.g. ``"babble_10"``);
 * one step or a list of steps, each a mapping with ``"op"`` and parameters:
 
@@ -79,6 +80,16 @@ RANDOM_CHAIN: tuple[dict[str, Any], ...] = (
     {"p": 0.3, "op": "reverb", "rt60": [0.1, 0.6], "drr_db": [0.0, 15.0]},
     {"p": 0.6, "op": "noise", "type": ["white", "pink", "pink", "brown", "babble", "babble", "babble", "hum"],
      "snr_db": [0.0, 30.0]},
+    {"p": 0.3, "op": "band", "type": list(BAND_TYPES)},
+    {"p": 0.5, "op": "gain", "db": [-20.0, 6.0]},
+)
+#: ``"random_babble"``: other talkers behind the speaker, always, at 0 to 20
+#: dB (the random chain draws babble for 22 % of its copies, a third of
+#: those at 10 dB or less): where the heads must tell a pause or a closure
+#: from the room's voices.
+BABBLE_CHAIN: tuple[dict[str, Any], ...] = (
+    {"p": 0.3, "op": "reverb", "rt60": [0.1, 0.6], "drr_db": [0.0, 15.0]},
+    {"p": 1.0, "op": "noise", "type": ["babble"], "snr_db": [0.0, 20.0]},
     {"p": 0.3, "op": "band", "type": list(BAND_TYPES)},
     {"p": 0.5, "op": "gain", "db": [-20.0, 6.0]},
 )
@@ -426,9 +437,9 @@ def _steps(spec: Any, rng: np.random.Generator) -> list[dict[str, Any]]:
     if spec is None or spec == "clean" or (isinstance(spec, (list, tuple)) and len(spec) == 0):
         return []
     if isinstance(spec, str):
-        if spec == "random":
+        if spec in ("random", "random_babble"):
             steps = []
-            for step in RANDOM_CHAIN:
+            for step in (RANDOM_CHAIN if spec == "random" else BABBLE_CHAIN):
                 if rng.random() < step["p"]:
                     steps.append({k: v for k, v in step.items() if k != "p"})
             return [{k: _draw(v, rng) for k, v in s.items()} for s in steps]
@@ -481,7 +492,7 @@ def augment(
         rec = dict(step)
         if op == "noise":
             kind = step["type"]
-            if kind == "babble" and babble is None and spec == "random":
+            if kind == "babble" and babble is None and spec in ("random", "random_babble"):
                 kind = "pink"
                 rec["type"] = kind
                 rec["replaced"] = "babble (no bank)"

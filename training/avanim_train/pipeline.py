@@ -78,6 +78,9 @@ class PipelineConfig:
     #: The articulatory prior's opening floor (stage_a.ArticulatoryPrior.floor,
     #: mouth_open units; 0: off, as until session 8).
     prior_floor: float = 0.0
+    #: The last of the augmented copies always has babble behind it
+    #: (augment.BABBLE_CHAIN, 0 to 20 dB) instead of the random chain.
+    babble_copy: bool = False
 
 
 # ------------------------------------------------------------------- the AAM
@@ -412,7 +415,7 @@ def build_utts(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam, entrie
             continue
         for k, cond in enumerate(conditions):
             x, segs = x0, segs0
-            if cond == "random" and cfg.speed_perturb and not str(e["source"]).startswith("tts"):
+            if cond in ("random", "random_babble") and cfg.speed_perturb and not str(e["source"]).startswith("tts"):
                 # real voices only (the TTS voices are already warped): speed and
                 # vocal-tract length together, the timings scaled with them
                 x, segs = speed_perturb(x0, segs0, aug.utterance_seed(e["id"], f"speed{k}"), cfg.speed_perturb)
@@ -426,8 +429,8 @@ def build_utts(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam, entrie
                                 if e["source"] == "grid-s1" and x is x0 else (None, None))
             if cond == "clean":
                 y = x
-            elif cond == "random":
-                y, _ = aug.augment(x, aug.utterance_seed(e["id"], k), "random", babble=babble,
+            elif cond in ("random", "random_babble"):
+                y, _ = aug.augment(x, aug.utterance_seed(e["id"], k), cond, babble=babble,
                                    speaker=e.get("speaker"))
             else:
                 y, _ = aug.apply_test_condition(x, e["id"], cond, babble=babble,
@@ -731,6 +734,9 @@ def corpus_sets(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
     if cfg.augment_copies != 1:
         train_suffix += f"-a{cfg.augment_copies}"
     conds_train = ["clean"] + ["random"] * cfg.augment_copies
+    if cfg.babble_copy and cfg.augment_copies:
+        conds_train[-1] = "random_babble"
+        train_suffix += "-bb"
     sets = {
         "train": build_utts(cfg, face, stage_a, by["train"], conds_train, babble, "train" + train_suffix, prior),
         "val": build_utts(cfg, face, stage_a, by["val"], ["clean"], babble, "val" + suffix, prior),
@@ -795,7 +801,7 @@ def run_default(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
         "articulatory_prior": cfg.prior, "tts_keep": cfg.tts_keep, "speed_perturb": cfg.speed_perturb,
         "babble_libri": cfg.babble_libri, "augment_copies": cfg.augment_copies,
         "quiet_pause_db": cfg.quiet_pause_db, "gate_weighting": cfg.gate_weighting, "s1_real": cfg.s1_real,
-        "prior_floor": cfg.prior_floor,
+        "prior_floor": cfg.prior_floor, "babble_copy": cfg.babble_copy,
         "train_utterances_by_source": {src: sum(u.source == src and u.condition == "clean" for u in sets["train"])
                                        for src in sorted({u.source for u in sets["train"]})},
         "created": time.strftime("%Y-%m-%d"),
@@ -942,6 +948,8 @@ def main(argv: list[str] | None = None) -> int:
                          "hard_w=3,pos_w=2 (stage_c.GateWeighting; default: PipelineConfig's)")
     ap.add_argument("--s1-real", action=argparse.BooleanOptionalAction, default=None,
                     help="GRID s1's training utterances learn his real tracked lips (default: PipelineConfig's)")
+    ap.add_argument("--babble-copy", action=argparse.BooleanOptionalAction, default=None,
+                    help="the last augmented copy always has babble behind it (augment.BABBLE_CHAIN)")
     ap.add_argument("--prior-floor", type=float, default=None, metavar="M",
                     help="the articulatory prior's opening floor on vowels and open consonants (mouth_open; "
                          "0: off; default: PipelineConfig's)")
@@ -988,6 +996,8 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             ap.error(str(e))
         cfg = replace(cfg, gate_weighting=args.gate_weighting)
+    if args.babble_copy is not None:
+        cfg = replace(cfg, babble_copy=args.babble_copy)
     if args.prior_floor is not None:
         if not 0 <= args.prior_floor < 1:
             ap.error("--prior-floor must lie in [0, 1)")

@@ -356,6 +356,39 @@ def _table_rows(results: dict[str, dict[str, dict]], groups: list[str]) -> list[
     return rows
 
 
+def _now_rows(results: dict[str, dict[str, dict]], groups: list[str]) -> list[str]:
+    """One row per system and group, one column per figure, for the systems
+    whose results have false_shut (issue 21 on): closure_hit, rest_closed,
+    false_shut, L, r, and the counts."""
+    rows = ["| system | group | closure /p b m/ | rest in pauses | false_shut | L | r | bilabials / pauses / open segments |",
+            "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for system, gs in results.items():
+        if not any("false_shut" in m for m in gs.values()):
+            continue
+        first = True
+        for g in groups:
+            m = gs.get(g)
+            if not m or m["n_utterances"] == 0:
+                continue
+            fs = m.get("false_shut", float("nan"))
+            rows.append(f"| {system if first else ''} | {g} | {_fmt3(m['closure_hit']).strip()} | "
+                        f"{_fmt3(m['rest_closed']).strip()} | {_fmt3(fs).strip()} | {_fmt(m['level']).strip()} | "
+                        f"{_fmt(m['r']).strip()} | {m['n_bilabial']} / {m['n_silence']} / {m.get('n_open', 0)} |")
+            first = False
+    return rows if len(rows) > 2 else []
+
+
+def _s1_rows(s1: dict) -> list[str]:
+    rows = ["| system | tracker | r (mouth_open) | fully shut where his lips are clearly open | r (mouth_width) | sentences |",
+            "|---|---|---:|---:|---:|---:|"]
+    for system, by in s1.items():
+        for k, m in by.items():
+            rw = m.get("r_width", float("nan"))
+            rows.append(f"| {system} | {k} | {_fmt3(m['r_open']).strip()} | {_fmt3(m['shut_open']).strip()} | "
+                        f"{_fmt3(rw).strip() if np.isfinite(rw) else '-'} | {m['n_sentences']} |")
+    return rows
+
+
 def _quiet_rows(results: dict[str, dict[str, dict]], groups: list[str]) -> list[str]:
     """rest_closed over the quiet pauses (metrics.quiet_silences) beside the
     share of the pauses that are quiet, where the results recorded it."""
@@ -394,7 +427,30 @@ def card_section(test: dict, ablations: dict | None, figure_rel: str | None) -> 
              "recorded, **L** itself: how far the mouth opens on vowels (mouth_open, 1 = s1's wide "
              "vowel; stage A's targets reach 0.54). "
              "Goal: closure 0.90 clean, 0.80 babble; rest 0.95; r 0.75.", "",
-             f"Material ({test['split']} speakers): {counts}.", "",
+             f"Material ({test['split']} speakers): {counts}.", ""]
+    now = _now_rows(res, groups)
+    if now:
+        lines += ["### Now", "",
+                  "The shipped models beside the envelope follower of hobby jaw boards and the ceiling (stage A's "
+                  "targets from the same phones). **false_shut** (issue 21, `metrics.false_shut_segments`): of "
+                  "the vowels and /t d n s z l k g ng th dh sh zh ch jh hh y r/ of 50 ms or more with no "
+                  "/p b m f v w/ or pause beside them, the share whose minimum mouth_open (the segment less "
+                  "10 ms at each end) is at most 0.05 L: the mouth fully shut where real lips stay apart. "
+                  "Goals: closure 0.95 clean and 0.90 under babble, rest 0.95, false_shut 0.08 in every group, "
+                  "L no lower than before.", "", *now, ""]
+    if test.get("s1_lips"):
+        lines += ["### Against the reference face's own lips", "",
+                  "Each model driven by GRID s1's own test audio, against his tracked lips on the same "
+                  "sentences (`avanim_train.s1lips`, tracks in `training/data/s1_test_lips.json`): r of "
+                  "mouth_open with his inner-lip opening and of mouth_width with his mouth width (per "
+                  "sentence, then the mean), and the share of the frames where his lips are open more than "
+                  "half of their 90th percentile in which the model is fully shut (at most 5 % of its own "
+                  "90th percentile). Two trackers: the project's (the AAM fit of the dlib landmarks) and "
+                  "MediaPipe's face mesh; their agreement with each other is the first row. Goals: r 0.85, "
+                  "fully shut 0.05.", "", *_s1_rows(test["s1_lips"]), ""]
+    lines += ["### Every model so far (issue 10 on)", "",
+              "Each cell is closure / rest / r / L as defined above (the figures of issue 10; false_shut "
+              "from issue 21 on is in the table above).", "",
              *_table_rows(res, groups), "",
              "`stage A` rows are the ceiling: stage A's targets from the same phones, what a perfect "
              "audio model would reproduce (`+ prior`: with the articulatory prior of stage B, "
@@ -409,8 +465,13 @@ def card_section(test: dict, ablations: dict | None, figure_rel: str | None) -> 
                   "pauses that is. rest_closed above counts them all, as the issue defines it.", "",
                   *quiet, ""]
     if ablations:
-        lines += ["### Ablations (validation speakers: this is where the choice was made)", "",
-                  *_table_rows(ablations["results"], groups), "",
+        now_val = _now_rows(ablations["results"], groups)
+        lines += ["### Ablations (validation speakers: this is where the choice was made)", ""]
+        if now_val:
+            lines += ["Issue 21 on, with false_shut:", "", *now_val, ""]
+        if ablations.get("s1_lips"):
+            lines += ["Against s1's own lips on his validation sentences:", "", *_s1_rows(ablations["s1_lips"]), ""]
+        lines += ["Issue 10 (closure / rest / r / L):", "", *_table_rows(ablations["results"], groups), "",
                   *(ablations.get("notes") or []), ""]
     if figure_rel:
         lines += [f"![mouth_open against the phones of four held-out real utterances]({figure_rel})", "",
@@ -445,6 +506,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-s1", action="store_true",
                     help="skip the check against GRID s1's own tracked lips (avanim_train.s1lips)")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here")
+    ap.add_argument("--merge", action="store_true",
+                    help="add this run's systems to the --json file's (same split), keeping its others")
     ap.add_argument("--card", action="store_true",
                     help="write the card's Real voices section from --json (test) and --ablations (val)")
     ap.add_argument("--ablations", type=Path, nargs="*", default=None,
@@ -459,9 +522,11 @@ def main(argv: list[str] | None = None) -> int:
         test = json.loads(args.json.read_text())
         abl = None
         if args.ablations:
-            abl = {"results": {}}
+            abl = {"results": {}, "s1_lips": {}}
             for f in args.ablations:
-                abl["results"].update(json.loads(f.read_text())["results"])
+                doc = json.loads(f.read_text())
+                abl["results"].update(doc["results"])
+                abl["s1_lips"].update(doc.get("s1_lips") or {})
             if args.notes and args.notes.exists():
                 abl["notes"] = args.notes.read_text().strip().splitlines()
         fig = args.figure.resolve() if args.figure else None
@@ -524,8 +589,18 @@ def main(argv: list[str] | None = None) -> int:
         extra = {"s1_stage_a": s1} if args.ceiling else {}
         if s1_lips is not None:
             extra["s1_lips"] = s1_lips
-        args.json.write_text(json.dumps({"split": args.split, "n_utterances": n_clean, "results": results, **extra},
-                                        indent=1, default=float) + "\n")
+        doc = {"split": args.split, "n_utterances": n_clean, "results": results, **extra}
+        if args.merge and args.json.exists():
+            old = json.loads(args.json.read_text())
+            if old.get("split") != args.split:
+                print(f"realeval: {args.json} holds the {old.get('split')} split, not {args.split}", file=sys.stderr)
+                return 1
+            for key in ("results", "s1_lips"):
+                if key in doc or key in old:
+                    old[key] = {**old.get(key, {}), **doc.get(key, {})}
+            doc = {**old, **{k: v for k, v in doc.items() if k not in ("results", "s1_lips")},
+                   "results": old["results"], **({"s1_lips": old["s1_lips"]} if "s1_lips" in old else {})}
+        args.json.write_text(json.dumps(doc, indent=1, default=float) + "\n")
     return 0
 
 

@@ -169,6 +169,64 @@ def own_lips(lips: dict | None = None) -> dict[str, dict]:
                                      "n_sentences": len(a), "n_frames": int(sum(len(x) for x in a))}}
 
 
+def figure(systems: dict[str, System], out: Path, lips: dict | None = None, n: int = 2) -> Path:
+    """s1's own lips against each system's mouth_open on ``n`` of his
+    sentences (the first ``n`` by id with a /p b m/ and every frame valid),
+    each track divided by its 90th percentile over the sentence, the phones
+    above (gold: /p b m/, grey: pauses)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import soundfile as sf
+
+    from .align import load_alignment
+    from .corpus import resample
+
+    lips = load_lips() if lips is None else lips
+    align = load_alignment(DATA / "align_grid_s1.tsv.gz")
+    picks = [sid for sid in sorted(lips) if rec_ok(lips[sid]) and sid in align
+             and any(p in metrics.BILABIALS for _, _, p in align[sid])][:n]
+    fig, axes = plt.subplots(len(picks), 1, figsize=(11, 2.8 * len(picks)), squeeze=False)
+    colours = ["tab:blue", "tab:green", "tab:red", "tab:purple"]
+    for ax, sid in zip(axes[:, 0], picks):
+        rec = lips[sid]
+        tv = (np.arange(len(rec["valid"])) + 0.5) / 25.0
+        for k, style in (("project", dict(color="0.2", lw=2.0)), ("mediapipe", dict(color="0.55", lw=2.0, ls="--"))):
+            ok, o, _ = tracked(rec, k)
+            y = np.where(ok, o, np.nan)
+            ax.plot(tv, y / np.nanpercentile(y, 90), label=f"s1's lips ({k} track)", **style)
+        x, sr = sf.read(AUDIO / f"{sid}.flac", dtype="float64", always_2d=True)
+        x = resample(x.mean(axis=1), sr)
+        for (name, run), col in zip(systems.items(), colours):
+            t, mo, _ = run(x)
+            ax.plot(t, mo / max(np.percentile(mo, 90), 1e-6), color=col, lw=1.3, label=name)
+        for s0, s1_, p in metrics.segments_seconds(align[sid]):
+            if p in metrics.BILABIALS:
+                ax.axvspan(s0, s1_, color="gold", alpha=0.35, lw=0)
+            elif p == "SIL":
+                ax.axvspan(s0, s1_, color="0.92", lw=0)
+            ax.text((s0 + s1_) / 2, 1.75, "" if p == "SIL" else p, ha="center", va="top", fontsize=6.5)
+        ax.set_ylim(-0.05, 1.8)
+        ax.set_xlim(0, tv[-1])
+        ax.set_ylabel("opening / its p90")
+        ax.set_title(f"GRID s1, sentence {sid} (held out): his tracked lips against the models driven by his audio",
+                     fontsize=9)
+    axes[0, 0].legend(loc="upper right", fontsize=7, ncol=3)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def rec_ok(rec: dict) -> bool:
+    ok_p, _, _ = tracked(rec, "project")
+    ok_m, _, _ = tracked(rec, "mediapipe")
+    return bool(ok_p.all() and ok_m.all())
+
+
 def report(results: dict[str, dict[str, dict]]) -> str:
     lines = [f"{'system':<24} {'tracker':<22} {'r_open':>7} {'shut_open':>9} {'r_width':>8} {'sents':>5} {'frames':>6}"]
     for system, by in results.items():
@@ -183,6 +241,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("models", nargs="*", metavar="PATH[=LABEL]")
     ap.add_argument("--split", choices=("test", "val"), default="test")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--figure", type=Path, default=None, metavar="PNG",
+                    help="draw s1's lips against the models on two sentences")
     args = ap.parse_args(argv)
     lips = load_lips(args.split)
     results: dict[str, dict[str, dict]] = {"s1's two trackers": own_lips(lips),
@@ -190,6 +250,12 @@ def main(argv: list[str] | None = None) -> int:
     for spec in args.models:
         path, _, label = spec.partition("=")
         results[label or Path(path).name] = check(avm_system(Path(path)), lips)
+    if args.figure:
+        systems = {}
+        for spec in args.models:
+            path, _, label = spec.partition("=")
+            systems[label or Path(path).name] = avm_system(Path(path))
+        print(f"wrote {figure(systems, args.figure, lips)}")
     print(f"GRID s1's own lips on his {len(lips)} {args.split} sentences (training/data/s1_{args.split}_lips.json)")
     print(report(results))
     if args.json:

@@ -137,6 +137,21 @@ class GateWeighting:
     hard: tuple[str, ...] = ()
     hard_weight: float = 1.0
     pos_weight: float = 1.0
+    #: Both heads' frames of an utterance count this many times by its
+    #: source: TTS voices (``tts*``), GRID s1, and every other (real) voice.
+    #: The heads learn /p b m/ mostly from the TTS sentences, which hold 80 %
+    #: of the corpus's bilabials; on unheard real voices they then miss what
+    #: they catch on TTS and s1 (segment AUC 0.89 against 0.97 and 0.996).
+    tts_weight: float = 1.0
+    s1_weight: float = 1.0
+    real_weight: float = 1.0
+
+    def source_weight(self, source: str) -> float:
+        if str(source).startswith("tts"):
+            return self.tts_weight
+        if source == "grid-s1":
+            return self.s1_weight
+        return self.real_weight
 
     @staticmethod
     def parse(spec: str) -> "GateWeighting":
@@ -154,17 +169,18 @@ class GateWeighting:
                 if bad:
                     raise ValueError(f"gate weighting {spec!r}: unknown phones {bad}")
                 kw[key] = phones
-            elif key in ("margin", "hard_w", "pos_w"):
+            elif key in ("margin", "hard_w", "pos_w", "tts_w", "s1_w", "real_w"):
                 try:
                     x = float(value)
                 except ValueError:
                     raise ValueError(f"gate weighting {spec!r}: {key} must be a number") from None
                 if not (x >= 0 and np.isfinite(x)):
                     raise ValueError(f"gate weighting {spec!r}: {key} must be >= 0")
-                kw[{"margin": "margin_s", "hard_w": "hard_weight", "pos_w": "pos_weight"}[key]] = x
+                kw[{"margin": "margin_s", "hard_w": "hard_weight", "pos_w": "pos_weight", "tts_w": "tts_weight",
+                    "s1_w": "s1_weight", "real_w": "real_weight"}[key]] = x
             else:
                 raise ValueError(f"gate weighting {spec!r}: unknown key {key!r} "
-                                 "(margin, ignore, hard, hard_w, pos_w)")
+                                 "(margin, ignore, hard, hard_w, pos_w, tts_w, s1_w, real_w)")
         return GateWeighting(**kw)
 
     def spec(self) -> str:
@@ -179,12 +195,15 @@ class GateWeighting:
             parts.append(f"hard_w={self.hard_weight:g}")
         if self.pos_weight != 1:
             parts.append(f"pos_w={self.pos_weight:g}")
+        for key, v in (("tts_w", self.tts_weight), ("s1_w", self.s1_weight), ("real_w", self.real_weight)):
+            if v != 1:
+                parts.append(f"{key}={v:g}")
         return ",".join(parts)
 
 
-def gate_weights(phones: np.ndarray, frame_s: float, weighting: GateWeighting) -> np.ndarray:
+def gate_weights(phones: np.ndarray, frame_s: float, weighting: GateWeighting, source: str = "") -> np.ndarray:
     """(n_out, 2) weights of the gate heads' cross-entropy per frame
-    (:class:`GateWeighting`; the rest head's column is all 1)."""
+    (:class:`GateWeighting`; the rest head's column is the source's weight)."""
     from .align import PHONE_INDEX
     from .metrics import true_runs
 
@@ -201,7 +220,7 @@ def gate_weights(phones: np.ndarray, frame_s: float, weighting: GateWeighting) -
             w[max(0, lo - m):lo, 0] = 0.0
             w[hi:hi + m, 0] = 0.0
     w[bil, 0] = weighting.pos_weight
-    return w
+    return w * np.float32(weighting.source_weight(source))
 
 
 def norm_stats(utts: list[Utt]) -> tuple[np.ndarray, np.ndarray]:
@@ -259,7 +278,7 @@ class Windows:
                 z_t = np.concatenate([z_t, gate_labels(u.phones, frame_s, level_db=lev, quiet_db=quiet_db)],
                                      axis=1)
                 if gate_weighting is not None:  # then the heads' weights (losses.head_terms weighted=True)
-                    z_t = np.concatenate([z_t, gate_weights(u.phones, frame_s, gate_weighting)], axis=1)
+                    z_t = np.concatenate([z_t, gate_weights(u.phones, frame_s, gate_weighting, u.source)], axis=1)
             if phones:  # then the phone index (align.PHONES) of each frame
                 z_t = np.concatenate([z_t, np.asarray(u.phones, np.float32)[:, None]], axis=1)
             targets.append(z_t)
