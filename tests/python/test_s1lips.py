@@ -16,6 +16,10 @@ def test_shut_while_open_by_hand() -> None:
     model = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.02, 0.5, 1.0, 1.0, 1.0])     # p90 = 1 -> shut <= 0.05
     # open frames: 4..9 (6 of them); shut among them: 4 (0.0) and 5 (0.02): 2 of 6
     assert s1lips.shut_while_open(model, lips) == pytest.approx(2 / 6)
+    # among frames 5..9 only: open 5..9 (5 frames), shut 5 (0.02): 1 of 5; the
+    # percentiles still over all ten
+    among = np.arange(10) >= 5
+    assert s1lips.shut_while_open(model, lips, among) == pytest.approx(1 / 5)
     assert np.isnan(s1lips.shut_while_open(np.ones(4), np.zeros(4)))
     with pytest.raises(ValueError, match="differ"):
         s1lips.shut_while_open(np.ones(3), np.ones(4))

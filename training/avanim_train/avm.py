@@ -1113,6 +1113,42 @@ def set_level(data: bytes, level: Levl | None) -> bytes:
     return blob
 
 
+def with_near_gate(model: AvmModel, near_pose: np.ndarray, lo: float, hi: float, source: int = 0) -> AvmModel:
+    """``model`` with one more gate in front of its others: gate ``source``'s
+    own logit rows (copied, weights and scales alike, so it reads the same
+    head) pulling to ``near_pose`` through its own ramp ``lo .. hi``. The
+    gates that follow keep their order (their indices move up by one, and
+    LEVL's pose with them), so a later gate still overrides it where both
+    pull. With the closure head as the source and a pose whose lips nearly
+    touch, this is the near-closure of issue 21: weak evidence of a /p b m/
+    brings the lips close, only strong evidence shuts them."""
+    g = model.gates
+    if g is None:
+        raise ValueError("the model has no section GATE")
+    G = g.n_gates
+    if not 0 <= source < G:
+        raise ValueError(f"gate {source} does not exist ({G} gates)")
+    if G + 1 > 4:
+        raise ValueError("a model has at most 4 gates (AVANIM_MAX_GATES)")
+    near_pose = np.asarray(near_pose, np.float32).reshape(-1)
+    if near_pose.shape != (g.poses.shape[1],):
+        raise ValueError(f"the pose has {near_pose.size} values, the model's AAM {g.poses.shape[1]}")
+    K = g.layer.n_out // G
+    rows = []
+    for k in range(K):  # new row k*(G+1) + 0 is the source's k*G + source; the others follow
+        rows.append(k * G + source)
+        rows += [k * G + j for j in range(G)]
+    idx = np.array(rows)
+    L = g.layer
+    layer = dataclasses.replace(L, W=L.W[idx].copy(), bias=L.bias[idx].copy(),
+                                W_scale=None if L.W_scale is None else L.W_scale[idx].copy())
+    gates = Gates(layer=layer, poses=np.concatenate([near_pose[None], g.poses]).astype(np.float32),
+                  lo=np.concatenate([[lo], g.lo]).astype(np.float32),
+                  hi=np.concatenate([[hi], g.hi]).astype(np.float32))
+    level = model.level if model.level is None else dataclasses.replace(model.level, pose=model.level.pose + 1)
+    return dataclasses.replace(model, gates=gates, level=level)
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m avanim_train.avm widen IN OUT [--layers L1FW,L2BW,...]``:
     rewrite an int8 model with those layers' weights stored as int16

@@ -256,6 +256,31 @@ def _s1_open_pose(face: FaceModel, ids) -> np.ndarray:
     return np.concatenate(vecs).mean(0)
 
 
+#: mouth_open of the near-closure pose (avm.with_near_gate): the lips nearly
+#: touch (0.25 L is issue 10's closure, 0.05 L issue 21's "fully shut").
+NEAR_OPEN = 0.08
+
+
+def near_pose(face: FaceModel, prior: ArticulatoryPrior | None = None, target: float = NEAR_OPEN) -> np.ndarray:
+    """The pose between s1's bilabial closure and his moderately open mouth
+    (the prior's closed pose and the opening floor's, _s1_open_pose) whose
+    mouth_open is ``target``: found by bisection along that line."""
+    prior = prior or load_prior(face, floor=0.0)
+    ids = set(load_splits()["grid-s1"]["train"])
+    closed, op = np.asarray(prior.closed, np.float64), _s1_open_pose(face, ids)
+    c = face.controls[0]
+
+    def mo(a: np.ndarray) -> float:
+        lm = face.landmarks(a).reshape(-1, 2)
+        return float((np.linalg.norm(lm[c.p] - lm[c.q]) - c.lo) / (c.hi - c.lo))
+
+    lo, hi = 0.0, 1.0
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if mo(closed + mid * (op - closed)) < target else (lo, mid)
+    return closed + lo * (op - closed)
+
+
 def _closure_calibrated(face: FaceModel) -> Control:
     """mouth_open with lo at the typical bilabial closure of s1."""
     align = load_alignment(DATA / "align_grid_s1.tsv.gz")

@@ -24,7 +24,11 @@ Figures per tracker, over the test sentences (every valid frame):
   their 90th-percentile opening, the share where the model is fully shut
   (mouth_open at most 5 % of its own 90th percentile); both percentiles over
   all the test frames;
-- ``r_width``: as ``r_open`` for mouth_width against the tracked width.
+- ``r_width``: as ``r_open`` for mouth_width against the tracked width;
+- ``shut_open_speech`` and ``r_open_speech``: the same two over the frames
+  inside speech only (not in an aligned pause of his). s1 often opens his
+  mouth in the pauses, before he speaks and to breathe, where the product
+  must rest shut (issue 10's rest_closed): most of ``shut_open`` is there.
 """
 from __future__ import annotations
 
@@ -79,15 +83,19 @@ def tracked(rec: dict, tracker: str) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return ok, o, w
 
 
-def shut_while_open(model_open: np.ndarray, lips_open: np.ndarray) -> float:
+def shut_while_open(model_open: np.ndarray, lips_open: np.ndarray, among: np.ndarray | None = None) -> float:
     """Of the frames where the lips are open more than OPEN_FRACTION of their
     90th percentile, the share where the model is at most SHUT_FRACTION of
-    its own 90th percentile (NaN when no frame is open)."""
+    its own 90th percentile (NaN when no frame is open). Both percentiles
+    are over all the frames given; ``among`` (a mask) restricts the share
+    to those frames."""
     m = np.asarray(model_open, np.float64)
     y = np.asarray(lips_open, np.float64)
     if m.shape != y.shape:
         raise ValueError("the model's and the lips' frames differ in number")
     is_open = y > OPEN_FRACTION * np.percentile(y, 90)
+    if among is not None:
+        is_open = is_open & np.asarray(among, bool)
     if not is_open.any():
         return float("nan")
     shut = m <= SHUT_FRACTION * np.percentile(m, 90)
@@ -100,31 +108,46 @@ def check(system: System, lips: dict | None = None, audio: Path = AUDIO) -> dict
 
     from .corpus import resample
 
+    from .align import load_alignment
+
     lips = load_lips() if lips is None else lips
+    align = load_alignment(DATA / "align_grid_s1.tsv.gz")
     fps = 25.0
-    per: dict[str, dict[str, list]] = {k: {"r_open": [], "r_width": [], "m": [], "y": []} for k in TRACKERS}
+    per: dict[str, dict[str, list]] = {k: {"r_open": [], "r_width": [], "r_speech": [], "m": [], "y": [], "s": []}
+                                       for k in TRACKERS}
     for sid, rec in sorted(lips.items()):
         x, sr = sf.read(audio / f"{sid}.flac", dtype="float64", always_2d=True)
         t, mo, mw = system(resample(x.mean(axis=1), sr))
         tv = (np.arange(len(rec["valid"])) + 0.5) / fps
         mo_v, mw_v = np.interp(tv, t, mo), np.interp(tv, t, mw)
+        segs = metrics.segments_seconds(align[sid]) if sid in align else []
+        speech = np.array([not any(a <= x < b and p == metrics.SIL for a, b, p in segs) for x in tv]) if segs \
+            else np.ones(len(tv), bool)
         for k in TRACKERS:
             ok, o, w = tracked(rec, k)
             if ok.sum() < 3:
                 continue
             per[k]["r_open"].append(metrics.pearson(mo_v[ok], o[ok]))
             per[k]["r_width"].append(metrics.pearson(mw_v[ok], w[ok]))
+            sp = ok & speech
+            if sp.sum() >= 3:
+                per[k]["r_speech"].append(metrics.pearson(mo_v[sp], o[sp]))
             per[k]["m"].append(mo_v[ok])
             per[k]["y"].append(o[ok])
+            per[k]["s"].append(speech[ok])
     out = {}
     for k, d in per.items():
         if not d["m"]:
             continue
         ro = [r for r in d["r_open"] if np.isfinite(r)]
         rw = [r for r in d["r_width"] if np.isfinite(r)]
+        rs = [r for r in d["r_speech"] if np.isfinite(r)]
+        m_all, y_all, s_all = np.concatenate(d["m"]), np.concatenate(d["y"]), np.concatenate(d["s"])
         out[k] = {"r_open": float(np.mean(ro)) if ro else float("nan"),
                   "r_width": float(np.mean(rw)) if rw else float("nan"),
-                  "shut_open": shut_while_open(np.concatenate(d["m"]), np.concatenate(d["y"])),
+                  "shut_open": shut_while_open(m_all, y_all),
+                  "r_open_speech": float(np.mean(rs)) if rs else float("nan"),
+                  "shut_open_speech": shut_while_open(m_all, y_all, s_all),
                   "n_sentences": len(d["m"]), "n_frames": int(sum(len(m) for m in d["m"]))}
     return out
 
@@ -166,6 +189,7 @@ def own_lips(lips: dict | None = None) -> dict[str, dict]:
         b.append(om[ok])
     return {"project vs mediapipe": {"r_open": float(np.nanmean(ro)), "r_width": float(np.nanmean(rw)),
                                      "shut_open": shut_while_open(np.concatenate(a), np.concatenate(b)),
+                                     "r_open_speech": float("nan"), "shut_open_speech": float("nan"),
                                      "n_sentences": len(a), "n_frames": int(sum(len(x) for x in a))}}
 
 
@@ -228,11 +252,13 @@ def rec_ok(rec: dict) -> bool:
 
 
 def report(results: dict[str, dict[str, dict]]) -> str:
-    lines = [f"{'system':<24} {'tracker':<22} {'r_open':>7} {'shut_open':>9} {'r_width':>8} {'sents':>5} {'frames':>6}"]
+    lines = [f"{'system':<24} {'tracker':<22} {'r_open':>7} {'shut_open':>9} {'r_width':>8} "
+             f"{'r_speech':>8} {'shut_speech':>11} {'sents':>5} {'frames':>6}"]
     for system, by in results.items():
         for k, m in by.items():
             lines.append(f"{system:<24} {k:<22} {m['r_open']:7.3f} {m['shut_open']:9.3f} "
-                         f"{m['r_width']:8.3f} {m['n_sentences']:5d} {m['n_frames']:6d}")
+                         f"{m['r_width']:8.3f} {m.get('r_open_speech', float('nan')):8.3f} "
+                         f"{m.get('shut_open_speech', float('nan')):11.3f} {m['n_sentences']:5d} {m['n_frames']:6d}")
     return "\n".join(lines)
 
 
