@@ -669,7 +669,8 @@ def with_level_gate(m: AvmModel) -> AvmModel:
     heads (closure, rest: the level gate pulls to the rest pose); else ``m``."""
     if m.gates is None or m.gates.n_gates != 2:
         return m
-    return replace(m, level=Levl(**LEVEL_GATE))
+    reach = (m.conf.k_vb // 2) * m.conf.stride + m.conf.right  # the gate looks no further than the window
+    return replace(m, level=Levl(**{**LEVEL_GATE, "half": min(LEVEL_GATE["half"], reach)}))
 
 
 def export(model: Trained, face: FaceModel, name: str, meta: dict, out_dir: Path | None = None) -> dict:
@@ -973,6 +974,9 @@ def main(argv: list[str] | None = None) -> int:
                          "hard_w=3,pos_w=2 (stage_c.GateWeighting; default: PipelineConfig's)")
     ap.add_argument("--s1-real", action=argparse.BooleanOptionalAction, default=None,
                     help="GRID s1's training utterances learn his real tracked lips (default: PipelineConfig's)")
+    ap.add_argument("--context", default=None, metavar="L,R,KVB",
+                    help="MFCC frames before and after the window's centre and the output frames per window "
+                         "(default 16,16,3: 200 ms look-ahead; a live model: e.g. 29,3,1 for 40 ms)")
     ap.add_argument("--babble-copy", action=argparse.BooleanOptionalAction, default=None,
                     help="the last augmented copy always has babble behind it (augment.BABBLE_CHAIN)")
     ap.add_argument("--prior-floor", type=float, default=None, metavar="M",
@@ -1021,6 +1025,15 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             ap.error(str(e))
         cfg = replace(cfg, gate_weighting=args.gate_weighting)
+    if args.context:
+        try:
+            left, right, k_vb = (int(v) for v in args.context.split(","))
+        except ValueError:
+            ap.error(f"--context {args.context}: expected three integers L,R,KVB")
+        if left < 2 or not 0 <= right <= 16 or k_vb < 1 or k_vb % 2 == 0 or left + 1 + right > 64:
+            ap.error(f"--context {args.context}: need L >= 2, 0 <= R <= 16 (the cached features' padding), "
+                     "an odd KVB and L + 1 + R <= 64")
+        cfg = replace(cfg, conf={**cfg.conf, "window": left + 1 + right, "left": left, "right": right, "k_vb": k_vb})
     if args.babble_copy is not None:
         cfg = replace(cfg, babble_copy=args.babble_copy)
     if args.prior_floor is not None:
