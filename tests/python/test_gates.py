@@ -361,3 +361,64 @@ def test_windows_carry_the_gate_weights() -> None:
         k = np.clip(np.arange(n - 1, n + 2), 0, n_out - 1)
         np.testing.assert_array_equal(y[n, :, 6:8].numpy(), want_w[k])
         np.testing.assert_array_equal(y[n, :, -1].numpy(), phones[k])
+
+
+def test_near_gate_copies_the_closure_head_in_front(gated) -> None:
+    """avm.with_near_gate: gate 0's logit rows copied in front (all K_VB of
+    them, with their int8 scales), its own ramp and pose, the others moved
+    up by one with LEVL's pose; the C core then runs the three gates as the
+    reference does, and a near gate whose ramp never opens changes nothing."""
+    from avanim_train.avm import Levl, gate_roles, with_near_gate
+
+    import avanim
+
+    base = dataclasses.replace(quantize(gated), level=Levl(pose=1, half=3), meta={"name": "t"})
+    pose = np.linspace(-1, 1, 6).astype(np.float32)
+    near = with_near_gate(base, pose, 0.1, 0.4)
+    G, K = 2, 3
+    W0, W1 = base.gates.layer.W, near.gates.layer.W
+    for k in range(K):
+        np.testing.assert_array_equal(W1[k * 3 + 0], W0[k * G + 0])
+        np.testing.assert_array_equal(W1[k * 3 + 1], W0[k * G + 0])
+        np.testing.assert_array_equal(W1[k * 3 + 2], W0[k * G + 1])
+        assert near.gates.layer.W_scale[k * 3] == base.gates.layer.W_scale[k * G]
+    np.testing.assert_array_equal(near.gates.poses[0], pose)
+    np.testing.assert_array_equal(near.gates.poses[1:], base.gates.poses)
+    np.testing.assert_array_equal(near.gates.lo, np.float32([0.1, 0.3, 0.2]))
+    assert near.level.pose == 2 and gate_roles(near) == ("near", "closure", "rest")
+    assert gate_roles(base) == ("closure", "rest") and near.meta["gates"] == ["near", "closure", "rest"]
+    x = training_like_signal(16000, seconds=1.2, seed=5)
+    back = read_avm(write_avm(near))
+    ref = R.run(back, x)
+    bare = R.run(dataclasses.replace(back, gates=None, level=None), x)
+    want = _gates_by_hand(back.gates, bare.aam, ref.gate_logits)
+    if back.level is not None:
+        want = R.apply_level(want, ref.level_w, back.gates.poses[back.level.pose])
+    np.testing.assert_allclose(ref.aam, want, rtol=1e-9, atol=1e-9)
+    import tempfile, os
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "near.avm")
+        with open(path, "wb") as f:
+            f.write(write_avm(near))
+        # the float twin through the core against the float reference (the
+        # int8 file's bits are test_equivalence's business: the same code path)
+        fpath = os.path.join(d, "near-f32.avm")
+        f32 = with_near_gate(dataclasses.replace(gated, level=Levl(pose=1, half=3)), pose, 0.1, 0.4)
+        with open(fpath, "wb") as f:
+            f.write(write_avm(f32))
+        fr = avanim.Animator(fpath).animate(x.astype(np.float32), 16000)
+        fref = R.run(read_avm(write_avm(f32)), x)
+        np.testing.assert_allclose(fr.aam, fref.aam, atol=1e-4)
+        assert np.abs(fref.aam - R.run(dataclasses.replace(gated, level=Levl(pose=1, half=3)), x).aam).max() > 0.05
+        # the near gate switched off: the two-gate model's frames
+        off = avanim.Animator(path)
+        off.set_gate_ramp(0, 0.99999, 1.0)
+        two = os.path.join(d, "two.avm")
+        with open(two, "wb") as f:
+            f.write(write_avm(base))
+        np.testing.assert_array_equal(off.animate(x.astype(np.float32), 16000).aam,
+                                      avanim.Animator(two).animate(x.astype(np.float32), 16000).aam)
+    with pytest.raises(ValueError, match="at most 4"):
+        with_near_gate(with_near_gate(near, pose, 0.1, 0.2), pose, 0.1, 0.2)
+    with pytest.raises(ValueError, match="values"):
+        with_near_gate(base, pose[:3], 0.1, 0.2)

@@ -1113,6 +1113,24 @@ def set_level(data: bytes, level: Levl | None) -> bytes:
     return blob
 
 
+#: What each gate of a trained model does, by gate count (when the file's
+#: metadata does not say): sessions 6 to 8 had two heads; issue 21 put the
+#: near-closure (with_near_gate) in front of them.
+GATE_ROLES: dict[int, tuple[str, ...]] = {2: ("closure", "rest"), 3: ("near", "closure", "rest")}
+
+
+def gate_roles(model: AvmModel) -> tuple[str, ...]:
+    """The role of each gate: the metadata's ``gates`` list, else by count
+    (:data:`GATE_ROLES`), else ``gate0, gate1, ...``."""
+    if model.gates is None:
+        return ()
+    G = model.gates.n_gates
+    roles = (model.meta or {}).get("gates") if isinstance(model.meta, dict) else None
+    if isinstance(roles, list) and len(roles) == G and all(isinstance(r, str) for r in roles):
+        return tuple(roles)
+    return GATE_ROLES.get(G, tuple(f"gate{g}" for g in range(G)))
+
+
 def with_near_gate(model: AvmModel, near_pose: np.ndarray, lo: float, hi: float, source: int = 0) -> AvmModel:
     """``model`` with one more gate in front of its others: gate ``source``'s
     own logit rows (copied, weights and scales alike, so it reads the same
@@ -1146,7 +1164,10 @@ def with_near_gate(model: AvmModel, near_pose: np.ndarray, lo: float, hi: float,
                   lo=np.concatenate([[lo], g.lo]).astype(np.float32),
                   hi=np.concatenate([[hi], g.hi]).astype(np.float32))
     level = model.level if model.level is None else dataclasses.replace(model.level, pose=model.level.pose + 1)
-    return dataclasses.replace(model, gates=gates, level=level)
+    meta = model.meta
+    if isinstance(meta, dict):
+        meta = {**meta, "gates": ["near", *gate_roles(model)]}
+    return dataclasses.replace(model, gates=gates, level=level, meta=meta)
 
 
 def main(argv: list[str] | None = None) -> int:

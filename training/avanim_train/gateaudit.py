@@ -115,13 +115,15 @@ def _switched(path: Path, off: tuple[str, ...]):
     ramp of the closure head's probability (0 without gates)."""
     import avanim
 
+    from .avm import gate_roles, read_avm
+
     anim = avanim.Animator(str(path))
     n_gates = anim.n_gates
     ramps = [anim.gate_ramp(g) for g in range(n_gates)]
-    if "closure" in off and n_gates > 0:
-        anim.set_gate_ramp(0, *OFF_RAMP)
-    if "rest" in off and n_gates > 1:
-        anim.set_gate_ramp(1, *OFF_RAMP)
+    roles = gate_roles(read_avm(Path(path).read_bytes()))
+    for g, role in enumerate(roles):  # "closure" switches off the near-closure too: both read the closure head
+        if ("closure" in off and role in ("closure", "near")) or ("rest" in off and role == "rest"):
+            anim.set_gate_ramp(g, *OFF_RAMP)
     if "level" in off and anim.level_gate is not None:
         anim.set_level_gate(1000.0, 1001.0)
 
@@ -134,7 +136,8 @@ def _switched(path: Path, off: tuple[str, ...]):
 
 def closure_precision(path: Path, utts, bank) -> dict:
     """The closure head's precision per phone: of the output frames where its
-    pull (the model's own ramp of the head's probability) is at least 0.5, the
+    first pull (the model's own ramp of the head's probability: the
+    near-closure's where the model has one) is at least 0.5, the
     share on each aligned phone, and the share on /p b m/ or within 30 ms of
     one (the aligner's edges). The probabilities come from the float
     reference (reference.run) of the model's -f32 twin when it is beside it,
@@ -148,7 +151,11 @@ def closure_precision(path: Path, utts, bank) -> dict:
         return {}
     from . import realeval
 
-    lo, hi = float(model.gates.lo[0]), float(model.gates.hi[0])
+    from .avm import gate_roles
+
+    roles = gate_roles(model)
+    g0 = roles.index("near") if "near" in roles else roles.index("closure") if "closure" in roles else 0
+    lo, hi = float(model.gates.lo[g0]), float(model.gates.hi[g0])
     by_cond: dict[str, dict[str, int]] = {}
     near: dict[str, list[bool]] = {}
     for u in utts:
