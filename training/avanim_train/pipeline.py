@@ -673,10 +673,23 @@ def with_level_gate(m: AvmModel) -> AvmModel:
     return replace(m, level=Levl(**{**LEVEL_GATE, "half": min(LEVEL_GATE["half"], reach)}))
 
 
-def export(model: Trained, face: FaceModel, name: str, meta: dict, out_dir: Path | None = None) -> dict:
+def with_near(m: AvmModel, face: FaceModel, ramp: tuple[float, float] | None) -> AvmModel:
+    """``m`` with the near-closure gate (avm.with_near_gate: the closure
+    head's rows, ramp ``ramp``, pose near_pose) in front of its two heads;
+    ``m`` itself where ``ramp`` is None or it has no two heads."""
+    from .avm import with_near_gate
+
+    if ramp is None or m.gates is None or m.gates.n_gates != 2:
+        return m
+    return with_near_gate(m, near_pose(face), float(ramp[0]), float(ramp[1]))
+
+
+def export(model: Trained, face: FaceModel, name: str, meta: dict, out_dir: Path | None = None,
+           near: tuple[float, float] | None = None) -> dict:
     """Write <out_dir>/<name>.avm (int8), <name>-f32.avm and <name>.onnx
     (float; out_dir: models/), return sizes. A model with the two gate heads
-    (ramps GATE_RAMPS) gets the level gate too (LEVEL_GATE)."""
+    (ramps GATE_RAMPS) gets the level gate too (LEVEL_GATE) and, with
+    ``near``, the near-closure gate in front of them (with_near)."""
     from .blstm import to_avm
     from .onnx_export import export_onnx
 
@@ -684,8 +697,8 @@ def export(model: Trained, face: FaceModel, name: str, meta: dict, out_dir: Path
     out_dir.mkdir(parents=True, exist_ok=True)
     args = (model.net, model.conf, model.norm_mean, model.norm_inv_std, face.avm_aam(),
             model.t_mean, model.t_std)
-    f32 = with_level_gate(to_avm(*args, meta=meta))
-    i8 = with_level_gate(to_avm(*args, meta=meta, int8=True))
+    f32 = with_near(with_level_gate(to_avm(*args, meta=meta)), face, near)
+    i8 = with_near(with_level_gate(to_avm(*args, meta=meta, int8=True)), face, near)
     (out_dir / f"{name}.avm").write_bytes(write_avm(i8))
     (out_dir / f"{name}-f32.avm").write_bytes(write_avm(f32))
     export_onnx(f32, out_dir / f"{name}.onnx")
