@@ -202,7 +202,10 @@ def test_live_stdout_json_lines(live_run: Any, avanim_pkg: Any) -> None:
     f = live_run.frames
     assert len(objs) == len(f) > 30
     for o in objs:
-        assert list(o) == ["time_s", "mouth_open", "mouth_width", "jaw_open", "blendshapes"]
+        assert list(o) == ["time_s", "mouth_open", "mouth_width", "jaw_open", "blendshapes", "latency_ms"]
+        # a frame cannot be written before the audio it depicts plus the look-ahead
+        # was heard (the last ones: before the clip's end, 1.5 s, when the flush makes them)
+        assert o["latency_ms"] >= 1000.0 * min(live_run.lookahead, 1.5 - o["time_s"]) - 1.0
         assert list(o["blendshapes"]) == list(ARKIT_NAMES)
         assert all(0.0 <= v <= 1.0 for v in o["blendshapes"].values())
         assert min(o["mouth_open"], o["mouth_width"], o["jaw_open"]) >= 0.0

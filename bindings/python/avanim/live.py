@@ -4,7 +4,7 @@ and send every frame the moment it exists, to any of:
 - stdout, as JSON lines (:class:`JsonLinesSink`), one object per frame::
 
       {"time_s": 0.515, "mouth_open": 0.41, "mouth_width": 0.77, "jaw_open": 0.2,
-       "blendshapes": {"jawOpen": 0.2, "mouthClose": 0.0, ...}}
+       "blendshapes": {"jawOpen": 0.2, "mouthClose": 0.0, ...}, "latency_ms": 47.3}
 
 - OSC / VMC over UDP (:class:`avanim.osc.VmcSender`): the ARKit
   blendshapes as ``/VMC/Ext/Blend/Val`` and ``/VMC/Ext/Blend/Apply``;
@@ -34,16 +34,22 @@ from .frames import Frames
 __all__ = ["JsonLinesSink", "LiveStats", "Live", "frame_objects"]
 
 
-def frame_objects(frames: Frames, weights: np.ndarray, names: list[str]) -> list[dict[str, Any]]:
-    """The JSON objects of a block of frames (what :class:`JsonLinesSink` writes)."""
+def frame_objects(frames: Frames, weights: np.ndarray, names: list[str],
+                  latency_s: np.ndarray | None = None) -> list[dict[str, Any]]:
+    """The JSON objects of a block of frames (what :class:`JsonLinesSink`
+    writes); with ``latency_s``, each frame's ``latency_ms``: from the moment
+    the audio it depicts was heard to the moment it is written."""
     c = np.asarray(frames.controls, dtype=np.float64)
     w = np.asarray(weights, dtype=np.float64)
     out = []
     for i in range(len(frames)):
-        out.append({"time_s": round(float(frames.time_s[i]), 6),
-                    "mouth_open": round(float(c[i, 0]), 6), "mouth_width": round(float(c[i, 1]), 6),
-                    "jaw_open": round(float(c[i, 2]), 6),
-                    "blendshapes": {n: round(float(v), 6) for n, v in zip(names, w[i])}})
+        o = {"time_s": round(float(frames.time_s[i]), 6),
+             "mouth_open": round(float(c[i, 0]), 6), "mouth_width": round(float(c[i, 1]), 6),
+             "jaw_open": round(float(c[i, 2]), 6),
+             "blendshapes": {n: round(float(v), 6) for n, v in zip(names, w[i])}}
+        if latency_s is not None:
+            o["latency_ms"] = round(float(latency_s[i]) * 1000.0, 2)
+        out.append(o)
     return out
 
 
@@ -57,9 +63,9 @@ class JsonLinesSink:
         self.out, self.names = out, names
         self.sent = 0
 
-    def send_block(self, frames: Frames, weights: np.ndarray) -> None:
-        lines = "".join(json.dumps(o, separators=(", ", ": ")) + "\n" for o in frame_objects(frames, weights,
-                                                                                             self.names))
+    def send_block(self, frames: Frames, weights: np.ndarray, latency_s: np.ndarray | None = None) -> None:
+        lines = "".join(json.dumps(o, separators=(", ", ": ")) + "\n"
+                        for o in frame_objects(frames, weights, self.names, latency_s))
         self.out.write(lines)
         self.out.flush()
         self.sent += len(frames)
@@ -125,6 +131,11 @@ class Live:
         self.stats.frames += len(frames)
         heard = t0 + np.asarray(frames.time_s, dtype=np.float64)
         for s in self.sinks:
+            if isinstance(s, JsonLinesSink):  # the line carries its own latency, taken as it is written
+                lat = self.clock() - heard
+                s.send_block(frames, w, latency_s=lat)
+                self.stats.add(s.name, list(lat))
+                continue
             s.send_block(frames, w)
             self.stats.add(s.name, list(self.clock() - heard))
         if self.report_every_s:
