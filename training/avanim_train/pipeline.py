@@ -48,8 +48,10 @@ class PipelineConfig:
 
     conf: dict = field(default_factory=lambda: dict(window=33, left=16, right=16, k_vb=3, stride=3))
     stage_a: StageAConfig = field(default_factory=StageAConfig)
-    #: The shipped default's schedule: 12 epochs of 60,000 windows (8 until session 7).
-    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=12, windows_per_epoch=60_000))
+    #: The shipped default's schedule: 48 epochs of 60,000 windows, about one
+    #: pass over the training windows (12 until session 8: the closure head
+    #: was undertrained, issue 21).
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=48, windows_per_epoch=60_000))
     #: Augmented copies of each training utterance (the shipped default: 2).
     augment_copies: int = 2
     seed: int = 0
@@ -69,18 +71,20 @@ class PipelineConfig:
     #: aligned SIL frame, as until session 6; stage_c.gate_labels).
     quiet_pause_db: float = 10.0
     #: How the closure head's cross-entropy weighs each frame
-    #: (stage_c.GateWeighting.parse; "": every frame 1, as until session 8).
-    gate_weighting: str = ""
+    #: (stage_c.GateWeighting.parse; "": every frame 1, as until session 8;
+    #: since session 9 edges ignored, /f v w/ untaught, /t d n ng k g/ and
+    #: /p b m/ three times).
+    gate_weighting: str = "margin=0.03,ignore=F+V+W,hard=T+D+N+NG+K+G,hard_w=3,pos_w=3"
     #: GRID s1's training utterances learn his real tracked lips (the AAM fit
     #: of his video, where it is valid) instead of stage B's targets: on the
     #: reference speaker's own voice the model should move as his lips did.
-    s1_real: bool = False
+    s1_real: bool = True
     #: The articulatory prior's opening floor (stage_a.ArticulatoryPrior.floor,
-    #: mouth_open units; 0: off, as until session 8).
-    prior_floor: float = 0.0
+    #: mouth_open units; 0: off, as until session 8; 0.1 since session 9).
+    prior_floor: float = 0.1
     #: The last of the augmented copies always has babble behind it
     #: (augment.BABBLE_CHAIN, 0 to 20 dB) instead of the random chain.
-    babble_copy: bool = False
+    babble_copy: bool = True
 
 
 # ------------------------------------------------------------------- the AAM
@@ -968,9 +972,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="cells per direction of the two BLSTM pairs and the dense width "
                          "(default: TrainConfig's 64,64,256)")
     ap.add_argument("--ship", action="store_true", help="export models/<name>.* even if not 'default'")
-    ap.add_argument("--epochs", type=int, default=None, help="stage C epochs (default: TrainConfig's 10)")
+    ap.add_argument("--epochs", type=int, default=None, help="stage C epochs (default: PipelineConfig's 48)")
     ap.add_argument("--windows", type=int, default=None,
-                    help="training windows drawn per epoch (default: TrainConfig's 80,000)")
+                    help="training windows drawn per epoch (default: PipelineConfig's 60,000)")
     ap.add_argument("--no-prior", action="store_true",
                     help="stage B targets without the articulatory prior (an ablation)")
     ap.add_argument("--tts-keep", type=float, default=None, metavar="F",
