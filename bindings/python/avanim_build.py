@@ -57,7 +57,7 @@ def find_c_sources(dirs: list[Path] | None = None) -> tuple[Path, list[Path]]:
 
 
 # Files of models/ that ship as the package's default model.
-DEFAULT_MODEL_FILES = ("default.avm", "default.onnx", "default.face.npz")
+DEFAULT_MODEL_FILES = ("default.avm", "default.onnx", "default.face.npz", "live.avm", "live.onnx")
 
 
 def models_dir() -> Path:

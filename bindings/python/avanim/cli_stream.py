@@ -107,7 +107,9 @@ def _stream(args: argparse.Namespace) -> int:
     if args.mic and args.audio_device is not None:
         raise ValueError("--audio-device plays a sound file; with --mic there is nothing to play")
     # Everything that can be wrong is found before the port is opened.
-    anim = Animator(args.model)
+    from .model import live_or_default
+
+    anim = Animator(live_or_default(args.model) if args.mic else args.model)
     send_rate = args.fps if args.fps is not None else anim.frame_rate
     chmap, session, transport = _controller(args, anim.n_aam, send_rate, "stream")
     say = _say(args.quiet)
@@ -234,7 +236,9 @@ def _live(args: argparse.Namespace) -> int:
         from .osc import VmcSender, parse_host_port
 
         host, port = parse_host_port(args.osc)
-    anim = Animator(args.model)
+    from .model import live_or_default
+
+    anim = Animator(live_or_default(args.model))
     from .arkit import ARKIT_NAMES
 
     sinks: list[Any] = []
@@ -473,7 +477,7 @@ def _controller_options(p: argparse.ArgumentParser, port_help: str) -> None:
                    help="native: silence before the device goes to failsafe (0: the map's, else the device's)")
     p.add_argument("--dry-run", action="store_true",
                    help="print the bytes as hex (seconds, bytes) instead of opening a port")
-    p.add_argument("--model", default=None, help=".avm model (default: the package's)")
+    p.add_argument("--model", default=None, help=".avm model (default: the package's; live and stream --mic: its live model, where it has one)")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
 
 

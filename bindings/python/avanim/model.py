@@ -24,7 +24,8 @@ import numpy as np
 from ._core import CModel, lib, strerror
 from .errors import AvanimError, ModelNotFoundError
 
-__all__ = ["Model", "ModelSections", "Control", "LevelGate", "load_model", "default_model_path",
+__all__ = ["Model", "ModelSections", "Control", "LevelGate", "load_model", "default_model_path", "live_model_path",
+           "live_or_default",
            "read_sections", "info", "ModelSource"]
 
 ModelSource = Union[str, os.PathLike, bytes, bytearray, memoryview, "Model", None]
@@ -203,6 +204,22 @@ def read_sections(blob: bytes) -> ModelSections:
 def default_model_path() -> Path:
     """Where the package keeps its default model (``avanim/data/default.avm``)."""
     return Path(str(resources.files("avanim") / "data" / "default.avm"))
+
+
+def live_model_path() -> Path:
+    """Where the package keeps its live model (``avanim/data/live.avm``: a
+    short look-ahead for microphones, ``avanim live`` and ``avanim stream
+    --mic``); it may be absent from an installation, then the default serves."""
+    return Path(str(resources.files("avanim") / "data" / "live.avm"))
+
+
+def live_or_default(model: "ModelSource") -> "ModelSource":
+    """``model`` when one is given; else the live model when the package has
+    it; else None (the default model)."""
+    if model is not None:
+        return model
+    p = live_model_path()
+    return p if p.is_file() else None
 
 
 class Model:
