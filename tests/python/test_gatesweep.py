@@ -55,26 +55,31 @@ def test_apply_is_what_the_core_computes(setting, tmp_path) -> None:
 
 
 def _row(cc, cb, rc, rb, fc, fb, L=0.5, s1=0.7):
-    return {"clean": {"closure_hit": cc, "rest_closed": rc, "false_shut": fc, "level": L, "r": 0.6},
-            "babble_10": {"closure_hit": cb, "rest_closed": rb, "false_shut": fb, "level": 0.4, "r": 0.5},
+    n = {"n_bilabial": 100, "n_silence": 200, "n_open": 600}
+    return {"clean": {"closure_hit": cc, "rest_closed": rc, "false_shut": fc, "level": L, "r": 0.6, **n},
+            "babble_10": {"closure_hit": cb, "rest_closed": rb, "false_shut": fb, "level": 0.4, "r": 0.5, **n},
             "s1_r": s1}
 
 
-def test_choose_follows_the_rule() -> None:
-    a = _row(0.95, 0.90, 0.97, 0.95, 0.10, 0.20)          # cost 0.20
-    b = _row(0.94, 0.86, 0.97, 0.95, 0.08, 0.22)          # cost 0.19, passes
+def test_errors_by_hand() -> None:
+    # clean: 100 x 0.05 + 200 x 0.03 + 600 x 0.10 = 5 + 6 + 60 = 71; babble: 100 x 0.2 + 200 x 0.05 + 600 x 0.2
+    # = 20 + 10 + 120 = 150, halved 75: 146
+    assert GS.errors(_row(0.95, 0.80, 0.97, 0.95, 0.10, 0.20)) == pytest.approx(146.0)
+
+
+def test_choose_follows_the_amended_rule() -> None:
+    a = _row(0.95, 0.90, 0.97, 0.95, 0.30, 0.60)          # the session-8 ramp: few misses, many clacks: 193 + 195
+    b = _row(0.91, 0.82, 0.97, 0.94, 0.05, 0.15)          # 9 + 6 + 30 = 45; babble (18 + 12 + 90) / 2 = 60: 105
     c = _row(0.99, 0.99, 0.99, 0.99, 0.01, 0.01, L=0.40)  # L below the floor
-    d = _row(0.92, 0.95, 0.99, 0.99, 0.01, 0.01)          # clean closure below 0.93
+    d = _row(0.89, 0.95, 0.99, 0.99, 0.01, 0.01)          # clean closure below 0.90
     best, floors = GS.choose([a, b, c, d])
     assert best is b and floors == GS.FLOORS
-    # a tie within 0.005 goes to the higher r against s1's lips
-    e = _row(0.94, 0.86, 0.97, 0.95, 0.082, 0.22, s1=0.9)
+    # a tie within 1 % goes to the higher r against s1's lips
+    e = _row(0.91, 0.82, 0.97, 0.94, 0.0515, 0.15, s1=0.9)   # 0.9 errors more: within 1 %
     assert GS.choose([a, b, e])[0] is e
-    # nothing passes: babble closure relaxed to 0.80 first
-    f = _row(0.94, 0.82, 0.97, 0.95, 0.05, 0.05)
-    best, floors = GS.choose([f, d])
-    assert best is f and floors["closure_babble"] == 0.80 and floors["closure_clean"] == 0.93
-    assert GS.choose([c])[0] is None
+    f = _row(0.91, 0.82, 0.97, 0.94, 0.06, 0.15, s1=0.95)    # 6 more: not a tie
+    assert GS.choose([b, f])[0] is b
+    assert GS.choose([c, d])[0] is None
 
 
 def test_grid_is_the_rules() -> None:

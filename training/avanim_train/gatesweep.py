@@ -40,9 +40,9 @@ NEAR_RAMPS = (None, (0.01, 0.04), (0.02, 0.06), (0.03, 0.08))
 CLOSE_RAMPS = ((0.01, 0.05), (0.3, 0.7), (0.5, 0.9))
 REST_RAMPS = ((0.2, 0.6), (0.3, 0.7))
 LEVELS = (None, (10, 10.0, 15.0), (15, 10.0, 15.0))
-#: The rule's floors, in its order of relaxing.
-FLOORS = {"closure_clean": 0.93, "closure_babble": 0.85, "rest_clean": 0.96, "rest_babble": 0.94, "level": 0.45}
-RELAX = (("closure_babble", 0.80), ("closure_clean", 0.90))
+#: The rule's floors (its amendment: models/figures/natural_motion_rule.txt).
+FLOORS = {"closure_clean": 0.90, "closure_babble": 0.80, "rest_clean": 0.96, "rest_babble": 0.93, "level": 0.45}
+RELAX: tuple[tuple[str, float], ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,10 +205,14 @@ def score(tr: dict, settings: list[Setting], near_pose: np.ndarray, face_aam) ->
             per = [metrics.real_voice(r["t"], apply(tr, r, s, near_pose, face_aam), r["segs"])
                    for r in tr["recs"] if r["cond"] == cond]
             p = metrics.real_voice_pooled(per)
-            row[cond] = {k: p[k] for k in ("closure_hit", "rest_closed", "false_shut", "r", "level")}
+            row[cond] = {k: p[k] for k in ("closure_hit", "rest_closed", "false_shut", "r", "level", "n_bilabial",
+                                           "n_silence", "n_open")}
         rows.append(row)
-        print(f"{s.label()}: clean " + " ".join(f"{row['clean'][k]:.3f}" for k in row["clean"])
-              + " | babble " + " ".join(f"{row['babble_10'][k]:.3f}" for k in row["babble_10"]),
+        print(f"{s.label()}: clean " + " ".join(f"{row['clean'][k]:.3f}" for k in ("closure_hit", "rest_closed",
+                                                                                "false_shut", "r", "level"))
+              + " | babble " + " ".join(f"{row['babble_10'][k]:.3f}" for k in ("closure_hit", "rest_closed",
+                                                                           "false_shut", "r", "level"))
+              + f" | errors {errors(row):.1f}",
               file=sys.stderr, flush=True)
     return rows
 
@@ -220,21 +224,34 @@ def passes(row: dict, floors: dict) -> bool:
             and c["level"] >= floors["level"])
 
 
+def errors(row: dict) -> float:
+    """The amended rule's count of visible errors of a scored row: per
+    condition, the /p b m/ not shut on, the pauses not rested in and the open
+    segments fully shut in (shares times the validation set's counts), clean
+    plus half of babble."""
+    total = 0.0
+    for cond, w in (("clean", 1.0), ("babble_10", 0.5)):
+        m = row[cond]
+        total += w * (m.get("n_bilabial", 0) * (1 - m["closure_hit"]) + m.get("n_silence", 0) * (1 - m["rest_closed"])
+                      + m.get("n_open", 0) * m["false_shut"])
+    return total
+
+
 def choose(rows: list[dict]) -> tuple[dict | None, dict]:
-    """The rule of models/figures/natural_motion_rule.txt on scored rows (each
-    with "network"): the floors, relaxed in order until one passes, then the
-    lowest clean false_shut + 0.5 babble false_shut; ties within 0.005 to
-    the higher ``s1_r`` when the rows have it. Returns (row, floors used)."""
+    """The rule of models/figures/natural_motion_rule.txt (as amended) on
+    scored rows: the floors, then the fewest visible errors (:func:`errors`);
+    ties within 1 % go to the higher ``s1_r`` when the rows have it.
+    Returns (row, floors)."""
     floors = dict(FLOORS)
     for step in (None, *RELAX):
         if step is not None:
             floors[step[0]] = step[1]
         ok = [r for r in rows if passes(r, floors)]
         if ok:
-            cost = [r["clean"]["false_shut"] + 0.5 * r["babble_10"]["false_shut"] for r in ok]
+            cost = [errors(r) for r in ok]
             best = min(cost)
-            tied = [r for r, c in zip(ok, cost) if c <= best + 0.005]
-            return max(tied, key=lambda r: (r.get("s1_r", 0.0), -cost[ok.index(r)])), floors
+            tied = [r for r, c in zip(ok, cost) if c <= best * 1.01 + 1e-9]
+            return max(tied, key=lambda r: (r.get("s1_r", 0.0), -errors(r))), floors
     return None, floors
 
 
