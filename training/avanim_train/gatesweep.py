@@ -264,8 +264,9 @@ def write_setting(src: Path, dst: Path, s: Setting, near_pose: np.ndarray | None
 
     m = read_avm(Path(src).read_bytes())
     g = dataclasses.replace(m.gates, lo=np.float32([s.close[0], s.rest[0]]), hi=np.float32([s.close[1], s.rest[1]]))
-    level = None if s.level is None else Levl(**{**pipeline.LEVEL_GATE, "half": s.level[0], "lo": s.level[1],
-                                                 "hi": s.level[2]})
+    reach = (m.conf.k_vb // 2) * m.conf.stride + m.conf.right  # the gate sees no further than the window
+    level = None if s.level is None else Levl(**{**pipeline.LEVEL_GATE, "half": min(s.level[0], reach),
+                                                 "lo": s.level[1], "hi": s.level[2]})
     m = dataclasses.replace(m, gates=g, level=level)
     if s.near:
         m = with_near_gate(m, pipeline.near_pose(pipeline.load_face()) if near_pose is None else near_pose, *s.near)
