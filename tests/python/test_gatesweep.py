@@ -16,18 +16,9 @@ from avanim_train.randmodel import random_model, training_like_signal
 
 
 def _trace(model, x):
-    off = dataclasses.replace(model, gates=dataclasses.replace(model.gates, lo=np.float32([0.99999] * 2),
-                                                               hi=np.float32([1.0] * 2)), level=None)
-    fr = R.run(off, x, dtype=np.float64)
-    conf = model.conf
-    n_frames = (len(fr.time_s) - 1 + conf.k_vb // 2) * conf.stride + conf.right + 1
-    stream, _ = R.model_rate_signal(conf, x, conf.sample_rate, max((n_frames - 1) * conf.hop + conf.frame_len // 2,
-                                                                   len(x)))
-    table, offset = R.frame_table(off, stream, n_frames, np.float32)
-    tr = {"poses": model.gates.poses.astype(np.float64), "reach": (conf.k_vb // 2) * conf.stride + conf.right,
-          "stride": conf.stride}
-    rec = {"aam": fr.aam, "logits": fr.gate_logits, "e": R.level_levels(model, table[offset:, 0])}
-    return tr, rec
+    tr = {"poses": model.gates.poses.astype(np.float64), "reach": (model.conf.k_vb // 2) * model.conf.stride
+          + model.conf.right, "stride": model.conf.stride}
+    return tr, GS.trace(model, GS.gates_off(model), x)
 
 
 @pytest.mark.parametrize("setting", [
@@ -49,7 +40,7 @@ def test_apply_is_what_the_core_computes(setting, tmp_path) -> None:
     got = avanim.Animator(str(dst)).animate(x.astype(np.float32), 16000).mouth_open
     np.testing.assert_allclose(got, want, atol=2e-4)
     # and against the float reference run on the written file itself
-    np.testing.assert_allclose(R.run(read_avm(dst.read_bytes()), x).controls[:, 0], want, atol=1e-6)
+    np.testing.assert_allclose(R.run(read_avm(dst.read_bytes()), x).controls[:, 0], want, atol=1e-5)  # float32 traces
     # the setting changes the frames (the test is not trivially true)
     assert np.abs(want - R.run(dataclasses.replace(m, gates=None, level=None), x).controls[:, 0]).max() > 1e-3
 

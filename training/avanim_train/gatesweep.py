@@ -69,11 +69,34 @@ def grid() -> list[Setting]:
     return out
 
 
+def gates_off(model):
+    """``model`` with both heads' ramps above any probability and no level
+    gate: the float reference then gives the network's own AAM vectors, and
+    still the heads' logits."""
+    return dataclasses.replace(model, gates=dataclasses.replace(model.gates, lo=np.float32([0.99999] * 2),
+                                                                hi=np.float32([1.0] * 2)), level=None)
+
+
+def trace(model, off, x: np.ndarray) -> dict:
+    """One signal through ``off`` (:func:`gates_off` of ``model``): times, AAM
+    vectors, averaged gate logits and the levels of its MFCC frames."""
+    from . import reference
+
+    conf = model.conf
+    fr = reference.run(off, x, dtype=np.float32)
+    n_frames = (len(fr.time_s) - 1 + conf.k_vb // 2) * conf.stride + conf.right + 1
+    stream, _ = reference.model_rate_signal(conf, x, conf.sample_rate,
+                                            max((n_frames - 1) * conf.hop + conf.frame_len // 2, len(x)))
+    table, offset = reference.frame_table(off, stream, n_frames, np.float32)
+    return {"t": fr.time_s.astype(np.float64), "aam": fr.aam.astype(np.float32),
+            "logits": fr.gate_logits.astype(np.float32), "e": reference.level_levels(model, table[offset:, 0])}
+
+
 def traces(model_path: Path, split: str = "val") -> dict:
     """Per utterance and condition of ``split``: times, the network's AAM
     vectors, the averaged gate logits (closure, rest) and the MFCC frames'
     levels, from the float reference with the gates and the level gate off."""
-    from . import realeval, reference
+    from . import realeval
     from .avm import read_avm
 
     key = CACHE / f"{Path(model_path).stem}-{split}.pkl"
@@ -82,24 +105,15 @@ def traces(model_path: Path, split: str = "val") -> dict:
     model = read_avm(Path(model_path).read_bytes())
     if model.gates is None or model.gates.n_gates != 2:
         raise ValueError(f"{model_path}: the sweep needs the network's two heads (closure, rest)")
-    off = dataclasses.replace(model, gates=dataclasses.replace(model.gates, lo=np.float32([0.99999] * 2),
-                                                               hi=np.float32([1.0] * 2)), level=None)
+    off = gates_off(model)
     recs = []
     from tqdm import tqdm
 
     bank = realeval.babble_bank()
     conf = model.conf
     for u in tqdm(realeval.eval_set(split), desc=f"traces {Path(model_path).name}", mininterval=10, file=sys.stderr):
-        x = realeval.load_signal(u, bank)
-        fr = reference.run(off, x, dtype=np.float32)
-        n_frames = (len(fr.time_s) - 1 + conf.k_vb // 2) * conf.stride + conf.right + 1
-        stream, _ = reference.model_rate_signal(conf, x, conf.sample_rate,
-                                                max((n_frames - 1) * conf.hop + conf.frame_len // 2, len(x)))
-        table, offset = reference.frame_table(off, stream, n_frames, np.float32)
         recs.append({"id": u.id, "cond": u.condition, "segs": metrics.segments_seconds(u.segments),
-                     "t": fr.time_s.astype(np.float64), "aam": fr.aam.astype(np.float32),
-                     "logits": fr.gate_logits.astype(np.float32),
-                     "e": reference.level_levels(model, table[offset:, 0])})
+                     **trace(model, off, realeval.load_signal(u, bank))})
     out = {"model": str(model_path), "poses": model.gates.poses.astype(np.float64), "recs": recs,
            "reach": (conf.k_vb // 2) * conf.stride + conf.right, "stride": conf.stride,
            "level": None if model.level is None else dataclasses.asdict(model.level)}
@@ -113,7 +127,7 @@ def s1_traces(model_path: Path, split: str = "val") -> dict:
     the rule's tie-break: r against his tracked lips."""
     import soundfile as sf
 
-    from . import reference, s1lips
+    from . import s1lips
     from .avm import read_avm
     from .corpus import resample
 
@@ -121,20 +135,12 @@ def s1_traces(model_path: Path, split: str = "val") -> dict:
     if key.exists():
         return pickle.loads(key.read_bytes())
     model = read_avm(Path(model_path).read_bytes())
-    off = dataclasses.replace(model, gates=dataclasses.replace(model.gates, lo=np.float32([0.99999] * 2),
-                                                               hi=np.float32([1.0] * 2)), level=None)
+    off = gates_off(model)
     conf = model.conf
     recs = []
     for sid in sorted(s1lips.load_lips(split)):
         x, sr = sf.read(s1lips.AUDIO / f"{sid}.flac", dtype="float64", always_2d=True)
-        x = resample(x.mean(axis=1), sr)
-        fr = reference.run(off, x, dtype=np.float32)
-        n_frames = (len(fr.time_s) - 1 + conf.k_vb // 2) * conf.stride + conf.right + 1
-        stream, _ = reference.model_rate_signal(conf, x, conf.sample_rate,
-                                                max((n_frames - 1) * conf.hop + conf.frame_len // 2, len(x)))
-        table, offset = reference.frame_table(off, stream, n_frames, np.float32)
-        recs.append({"id": sid, "t": fr.time_s.astype(np.float64), "aam": fr.aam.astype(np.float32),
-                     "logits": fr.gate_logits.astype(np.float32), "e": reference.level_levels(model, table[offset:, 0])})
+        recs.append({"id": sid, **trace(model, off, resample(x.mean(axis=1), sr))})
     out = {"poses": model.gates.poses.astype(np.float64), "recs": recs, "split": split,
            "reach": (conf.k_vb // 2) * conf.stride + conf.right, "stride": conf.stride}
     CACHE.mkdir(parents=True, exist_ok=True)

@@ -313,18 +313,30 @@ def figure(utts: list[EvalUtt], systems: dict[str, Callable], out: Path, bank=No
             t, v = run(x)
             L = metrics.vowel_level(t, v, segs)
             ax.plot(t, v / L if L > 0 else v, color=col, lw=1.4, label=f"{sys_name} (/ L)")
-        for s, e, p in segs:
-            if p in metrics.BILABIALS:
-                ax.axvspan(s, e, color="gold", alpha=0.35, lw=0)
-            elif p == "SIL":
-                ax.axvspan(s, e, color="0.9", lw=0)
-            ax.text((s + e) / 2, 1.55, p if p != "SIL" else "", ha="center", va="top", fontsize=6.5)
+        shade_phones(ax, segs, 1.55)
         ax.axhline(metrics.CLOSED_FRACTION, color="k", lw=0.6, ls=":")
         ax.set_ylim(-0.05, 1.6)
         ax.set_xlim(0, segs[-1][1])
         ax.set_ylabel("mouth_open / L")
         ax.set_title(f"{name}: {u.id} (held out); gold = /p b m/, grey = pause, dotted = 0.25 L", fontsize=9)
-    axes[0, 0].legend(loc="upper right", fontsize=7, ncol=len(systems))
+    return save_rows(fig, axes, out, len(systems))
+
+
+def shade_phones(ax, segs, label_y: float) -> None:
+    """A figure row's phones: /p b m/ gold, pauses grey, each label at ``label_y``."""
+    for s, e, p in segs:
+        if p in metrics.BILABIALS:
+            ax.axvspan(s, e, color="gold", alpha=0.35, lw=0)
+        elif p == "SIL":
+            ax.axvspan(s, e, color="0.9", lw=0)
+        ax.text((s + e) / 2, label_y, p if p != "SIL" else "", ha="center", va="top", fontsize=6.5)
+
+
+def save_rows(fig, axes, out: Path, ncol: int) -> Path:
+    """The legend on the first row, the time axis on the last, written as PNG."""
+    import matplotlib.pyplot as plt
+
+    axes[0, 0].legend(loc="upper right", fontsize=7, ncol=ncol)
     axes[-1, 0].set_xlabel("time (s)")
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)

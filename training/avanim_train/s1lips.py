@@ -206,6 +206,7 @@ def figure(systems: dict[str, System], out: Path, lips: dict | None = None, n: i
 
     from .align import load_alignment
     from .corpus import resample
+    from .realeval import save_rows, shade_phones
 
     lips = load_lips() if lips is None else lips
     align = load_alignment(DATA / "align_grid_s1.tsv.gz")
@@ -225,24 +226,13 @@ def figure(systems: dict[str, System], out: Path, lips: dict | None = None, n: i
         for (name, run), col in zip(systems.items(), colours):
             t, mo, _ = run(x)
             ax.plot(t, mo / max(np.percentile(mo, 90), 1e-6), color=col, lw=1.3, label=name)
-        for s0, s1_, p in metrics.segments_seconds(align[sid]):
-            if p in metrics.BILABIALS:
-                ax.axvspan(s0, s1_, color="gold", alpha=0.35, lw=0)
-            elif p == "SIL":
-                ax.axvspan(s0, s1_, color="0.92", lw=0)
-            ax.text((s0 + s1_) / 2, 1.75, "" if p == "SIL" else p, ha="center", va="top", fontsize=6.5)
+        shade_phones(ax, metrics.segments_seconds(align[sid]), 1.75)
         ax.set_ylim(-0.05, 1.8)
         ax.set_xlim(0, tv[-1])
         ax.set_ylabel("opening / its p90")
         ax.set_title(f"GRID s1, sentence {sid} (held out): his tracked lips against the models driven by his audio",
                      fontsize=9)
-    axes[0, 0].legend(loc="upper right", fontsize=7, ncol=3)
-    axes[-1, 0].set_xlabel("time (s)")
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_rows(fig, axes, out, 3)
 
 
 def rec_ok(rec: dict) -> bool:
