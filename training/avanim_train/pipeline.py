@@ -1047,9 +1047,10 @@ def main(argv: list[str] | None = None) -> int:
             left, right, k_vb = (int(v) for v in args.context.split(","))
         except ValueError:
             ap.error(f"--context {args.context}: expected three integers L,R,KVB")
-        if left < 2 or not 0 <= right <= 16 or k_vb < 1 or k_vb % 2 == 0 or left + 1 + right > 64:
-            ap.error(f"--context {args.context}: need L >= 2, 0 <= R <= 16 (the cached features' padding), "
-                     "an odd KVB and L + 1 + R <= 64")
+        reach = right + 3 * (k_vb // 2)  # MFCC frames past the last output frame a window reads
+        if left < 2 or right < 0 or reach > 19 or k_vb < 1 or k_vb % 2 == 0 or left + 1 + right > 64:
+            ap.error(f"--context {args.context}: need L >= 2, R >= 0, R + 3 (KVB // 2) <= 19 (the cached "
+                     "features' padding), an odd KVB and L + 1 + R <= 64")
         cfg = replace(cfg, conf={**cfg.conf, "window": left + 1 + right, "left": left, "right": right, "k_vb": k_vb})
     if args.babble_copy is not None:
         cfg = replace(cfg, babble_copy=args.babble_copy)
