@@ -502,7 +502,8 @@ def _info(args: argparse.Namespace) -> int:
           f"{'int8' if d['int8'] else 'float32'} weights")
     print(f"face           {d['n_aam']} AAM parameters, {d['n_landmarks']} landmarks")
     if d["n_gates"]:
-        print(f"gates          {d['n_gates']} (section GATE: lips shut, at rest)")
+        ramps = ", ".join(f"{g} {role}" for g, role in enumerate(d["gates"]))
+        print(f"gates          {d['n_gates']} (section GATE: {ramps})")
     if d["level_gate"]:
         lv = model.sections.level
         print(f"level gate     pose {lv.pose}, h {lv.half}, decay {lv.decay:g} dB, rise {lv.rise:g} dB, "

@@ -280,6 +280,21 @@ def load_model(model: ModelSource = None) -> Model:
     return Model(read_model_file(path), path)
 
 
+#: What each gate of a trained model does, by gate count, where the file's
+#: metadata does not name them: two heads (sessions 6 to 8), or the
+#: near-closure in front of them (session 9 on; docs/inference.md section 5).
+GATE_ROLES = {2: ["closure", "rest"], 3: ["near", "closure", "rest"]}
+
+
+def gate_roles(n_gates: int, meta: Any) -> list[str]:
+    """The gates' roles: the metadata's ``gates`` list when it has one of the
+    right length, else by count, else ``gate0, gate1, ...``."""
+    roles = meta.get("gates") if isinstance(meta, dict) else None
+    if isinstance(roles, list) and len(roles) == n_gates and all(isinstance(r, str) for r in roles):
+        return list(roles)
+    return list(GATE_ROLES.get(n_gates, [f"gate{g}" for g in range(n_gates)]))
+
+
 def _info_dict(m: Model) -> dict[str, Any]:
     ci = m.c.info
     sr = int(ci["sample_rate"])
@@ -301,6 +316,7 @@ def _info_dict(m: Model) -> dict[str, Any]:
         "macs_per_frame_exact": ci["macs_per_frame_exact"],
         "macs_per_frame_streaming": ci["macs_per_frame_streaming"],
         "n_gates": ci["n_gates"],
+        "gates": gate_roles(ci["n_gates"], m.c.meta),
         "level_gate": bool(ci["level_gate"]),
         "controls": [{"p": c.p, "q": c.q, "lo": c.lo, "hi": c.hi} for c in m.sections.controls],
         "onnx": str(m.companion("onnx")) if m.companion("onnx") else None,
