@@ -406,6 +406,8 @@ def test_near_gate_copies_the_closure_head_in_front(gated) -> None:
         f32 = with_near_gate(dataclasses.replace(gated, level=Levl(pose=1, half=3)), pose, 0.1, 0.4)
         with open(fpath, "wb") as f:
             f.write(write_avm(f32))
+        assert avanim.info(path)["gates"] == ["near", "closure", "rest"]     # from the file's meta
+        assert avanim.info(path)["n_gates"] == 3
         fr = avanim.Animator(fpath).animate(x.astype(np.float32), 16000)
         fref = R.run(read_avm(write_avm(f32)), x)
         np.testing.assert_allclose(fr.aam, fref.aam, atol=1e-4)
@@ -418,6 +420,7 @@ def test_near_gate_copies_the_closure_head_in_front(gated) -> None:
             f.write(write_avm(base))
         np.testing.assert_array_equal(off.animate(x.astype(np.float32), 16000).aam,
                                       avanim.Animator(two).animate(x.astype(np.float32), 16000).aam)
+        assert avanim.info(two)["gates"] == ["closure", "rest"]              # by count: no roles in its meta
     with pytest.raises(ValueError, match="at most 4"):
         with_near_gate(with_near_gate(near, pose, 0.1, 0.2), pose, 0.1, 0.2)
     with pytest.raises(ValueError, match="values"):
