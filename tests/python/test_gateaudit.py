@@ -59,7 +59,7 @@ def test_level_figure_refuses_a_model_without_the_level_gate(tmp_path):
 
     root = Path(__file__).resolve().parents[2]
     m = read_avm((root / "models" / "default.avm").read_bytes())
-    assert m.level is not None  # the shipped default carries it
+    assert m.gates is not None  # the shipped default has the gates (since session 9 no level gate)
     plain = tmp_path / "plain.avm"
     plain.write_bytes(write_avm(dataclasses.replace(m, level=None)))
     out = tmp_path / "fig.png"

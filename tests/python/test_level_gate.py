@@ -14,7 +14,7 @@ its own running peak.
 - ``Animator.set_level_gate`` / ``level_gate`` on both backends (refusals,
   reset, 48 kHz, lo = 1000 switches the gate off), the onnxruntime backend
   against the C core, ``avanim animate --level-gate`` and ``avanim info``;
-- ``pipeline.LEVEL_GATE`` on export.
+- ``pipeline.LEVEL_GATE`` on export (None since session 9; session 8's kept).
 """
 
 from __future__ import annotations
@@ -229,12 +229,18 @@ def test_avm_level_command(model, tmp_path: Path, capsys: pytest.CaptureFixture)
     assert "GATE" in capsys.readouterr().err and read_avm(bare.read_bytes()).level is None
 
 
-def test_pipeline_writes_the_shipped_level_gate(model) -> None:
+def test_pipeline_writes_the_level_gate_it_is_given(model, monkeypatch) -> None:
+    """Session 9's export writes no level gate (pipeline.LEVEL_GATE is None:
+    its rule chose none); given one (session 8's, kept as
+    LEVEL_GATE_SESSION8), it writes that, capped at the model's reach."""
     from avanim_train import pipeline
 
-    assert tuple(pipeline.LEVEL_GATE.values()) == SHIPPED and list(pipeline.LEVEL_GATE) == [
+    assert pipeline.LEVEL_GATE is None
+    assert tuple(pipeline.LEVEL_GATE_SESSION8.values()) == SHIPPED and list(pipeline.LEVEL_GATE_SESSION8) == [
         "pose", "half", "decay", "rise", "lo", "hi"]
     plain = dataclasses.replace(model, level=None)
+    assert pipeline.with_level_gate(plain).level is None
+    monkeypatch.setattr(pipeline, "LEVEL_GATE", pipeline.LEVEL_GATE_SESSION8)
     assert pipeline.with_level_gate(plain).level == Levl(*SHIPPED)
     assert read_avm(write_avm(pipeline.with_level_gate(quantize(plain)))).level == Levl(*SHIPPED)
     for m in (dataclasses.replace(plain, gates=None), random_model(6, 6, 8, n_aam=4, gates=3, seed=2)):

@@ -280,7 +280,8 @@ class Levl:
     ``decay`` dB a frame; output frame n (centre c) is ``q = P_N - max(e_j,
     j = c - half .. c + half)`` dB below it, and ``w = clip((q - lo) / (hi -
     lo), 0, 1)`` pulls its AAM vector to the pose, after the gates. The
-    defaults are the shipped models' (``pipeline.LEVEL_GATE``). The floats
+    defaults are session 8's shipped models' (``pipeline.LEVEL_GATE_SESSION8``;
+    session 9's have no level gate). The floats
     are kept as the f32 values the file stores (rounded here), so a model
     read back compares equal."""
 
@@ -1179,7 +1180,7 @@ def main(argv: list[str] | None = None) -> int:
     network is unchanged, so the ramps can be chosen after training.
     ``python -m avanim_train.avm level FILE [--pose P --half H --decay D
     --rise R --lo LO --hi HI] [-o OUT]``: add or replace the level gate
-    (section LEVL; the defaults are the shipped models', pipeline.LEVEL_GATE),
+    (section LEVL; the defaults are session 8's shipped models', pipeline.LEVEL_GATE_SESSION8),
     ``--remove`` to drop it; FILE is rewritten unless -o names another file,
     and every other section keeps its bytes (:func:`set_level`)."""
     import argparse

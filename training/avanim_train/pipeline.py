@@ -187,14 +187,22 @@ def _rest_calibrated(face: FaceModel, k: int) -> Control:
 PRIOR_GATE = (0.05, 0.15)
 #: The gate heads' ramps (section GATE: no pull below lo, the full pose above
 #: hi), closure then rest; what a training writes into the model.
-GATE_RAMPS = ((0.01, 0.05), (0.2, 0.6))
-#: The level gate (section LEVL, docs/inference.md section 5): pull to gate
-#: pose 1 (rest) where the frame's loudest level over h = 5 frames each side
-#: is lo = 10 .. hi = 15 dB below the running peak, which climbs at most 2 dB
-#: and falls 0.01 dB (1 dB/s) per MFCC frame; chosen on the validation
-#: speakers in session 8 (models/MODEL_CARD.md). Written beside GATE_RAMPS
-#: into a model with the two gate heads.
-LEVEL_GATE = dict(pose=1, half=5, decay=0.01, rise=2.0, lo=10.0, hi=15.0)
+GATE_RAMPS = ((0.5, 0.9), (0.3, 0.7))
+#: The near-closure gate (avm.with_near_gate) the export puts in front of the
+#: two heads: the closure head's probability through this ramp pulls to
+#: near_pose (lips nearly touching). GATE_RAMPS and NEAR_RAMP were chosen in
+#: session 9 on the validation speakers by models/figures/natural_motion_rule.txt
+#: (python -m avanim_train.gatesweep); session 8 had one closure ramp, 0.01..0.05.
+NEAR_RAMP = (0.02, 0.06)
+#: The level gate (section LEVL, docs/inference.md section 5) that export()
+#: writes: None since session 9, whose choosing rule preferred no level gate
+#: (it shut the mouth inside stop gaps and soft speech: models/MODEL_CARD.md).
+#: LEVEL_GATE_SESSION8 is session 8's (pull to the rest pose where the
+#: loudest level over 5 frames each side is 10..15 dB below a running peak
+#: that climbs at most 2 dB and falls 0.01 dB per MFCC frame), for
+#: ``python -m avanim_train.avm level`` and the tests.
+LEVEL_GATE_SESSION8 = dict(pose=1, half=5, decay=0.01, rise=2.0, lo=10.0, hi=15.0)
+LEVEL_GATE: dict | None = None
 
 
 def load_prior(face: FaceModel, gate: tuple[float, float] = PRIOR_GATE, floor: float | None = None) -> ArticulatoryPrior:
@@ -671,7 +679,7 @@ def score(face: FaceModel, utts: list[Utt], preds: list[np.ndarray], against: st
 def with_level_gate(m: AvmModel) -> AvmModel:
     """``m`` with section LEVL (:data:`LEVEL_GATE`) where it has the two gate
     heads (closure, rest: the level gate pulls to the rest pose); else ``m``."""
-    if m.gates is None or m.gates.n_gates != 2:
+    if m.gates is None or m.gates.n_gates != 2 or LEVEL_GATE is None:
         return m
     reach = (m.conf.k_vb // 2) * m.conf.stride + m.conf.right  # the gate looks no further than the window
     return replace(m, level=Levl(**{**LEVEL_GATE, "half": min(LEVEL_GATE["half"], reach)}))
@@ -852,7 +860,7 @@ def run_default(cfg: PipelineConfig, face: FaceModel, stage_a: PhoneToAam,
     if out_dir is not None:
         sizes = export(model, face, name, meta, out_dir)
     elif ship or name == "default":
-        sizes = export(model, face, name, meta)
+        sizes = export(model, face, name, meta, near=NEAR_RAMP)
         if name == "default":
             export_face(name)
     else:  # a baseline: kept for the card, not shipped
