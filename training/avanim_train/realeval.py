@@ -391,13 +391,17 @@ def _now_rows(results: dict[str, dict[str, dict]], groups: list[str]) -> list[st
 
 
 def _s1_rows(s1: dict) -> list[str]:
-    rows = ["| system | tracker | r (mouth_open) | fully shut where his lips are clearly open | r (mouth_width) | sentences |",
-            "|---|---|---:|---:|---:|---:|"]
+    rows = ["| system | tracker | r (mouth_open) | fully shut where his lips are clearly open | the same two over his "
+            "speech only | r (mouth_width) | sentences |",
+            "|---|---|---:|---:|---:|---:|---:|"]
+
+    def cell(v) -> str:
+        return _fmt3(v).strip() if v is not None and np.isfinite(v) else "-"
     for system, by in s1.items():
         for k, m in by.items():
-            rw = m.get("r_width", float("nan"))
-            rows.append(f"| {system} | {k} | {_fmt3(m['r_open']).strip()} | {_fmt3(m['shut_open']).strip()} | "
-                        f"{_fmt3(rw).strip() if np.isfinite(rw) else '-'} | {m['n_sentences']} |")
+            rows.append(f"| {system} | {k} | {cell(m['r_open'])} | {cell(m['shut_open'])} | "
+                        f"{cell(m.get('r_open_speech'))} / {cell(m.get('shut_open_speech'))} | "
+                        f"{cell(m.get('r_width'))} | {m['n_sentences']} |")
     return rows
 
 
@@ -457,9 +461,17 @@ def card_section(test: dict, ablations: dict | None, figure_rel: str | None) -> 
                   "mouth_open with his inner-lip opening and of mouth_width with his mouth width (per "
                   "sentence, then the mean), and the share of the frames where his lips are open more than "
                   "half of their 90th percentile in which the model is fully shut (at most 5 % of its own "
-                  "90th percentile). Two trackers: the project's (the AAM fit of the dlib landmarks) and "
+                  "90th percentile); then the same two over the frames inside his speech (not in his aligned "
+                  "pauses, where he often opens his mouth before he speaks or to breathe and the product "
+                  "rests shut). Two trackers: the project's (the AAM fit of the dlib landmarks) and "
                   "MediaPipe's face mesh; their agreement with each other is the first row. Goals: r 0.85, "
                   "fully shut 0.05.", "", *_s1_rows(test["s1_lips"]), ""]
+        if (ROOT / "models" / "figures" / "s1_lips.png").exists():
+            lines += ["![s1's own lips against the models on two of his test sentences](figures/s1_lips.png)", "",
+                      "Two of s1's test sentences: his tracked inner-lip opening (dark: the project's track, "
+                      "dashed: MediaPipe's) against each model driven by his own audio, each divided by its 90th "
+                      "percentile (`python -m avanim_train.s1lips MODELS --figure models/figures/s1_lips.png`). "
+                      "Gold: /p b m/, grey: his pauses.", ""]
     lines += ["### Every model so far (issue 10 on)", "",
               "Each cell is closure / rest / r / L as defined above (the figures of issue 10; false_shut "
               "from issue 21 on is in the table above).", "",
