@@ -316,7 +316,7 @@ def _live_source(args: argparse.Namespace, anim: Any) -> Any:
     from .stream import FileFrames, MicFrames
 
     if args.mic:
-        return MicFrames(anim, args.mic_device, args.duration)
+        return MicFrames(anim, args.mic_device, args.duration, block_s=args.block_ms / 1000.0)
     return FileFrames(anim, args.input, block_s=args.block_ms / 1000.0, paced=True)
 
 
@@ -519,8 +519,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     lv.add_argument("--fps", type=float, default=None, help="controller: frames per second (default: the model's)")
     lv.add_argument("--report-every", type=float, default=10.0, metavar="S",
                     help="print the median latency every S seconds while running (10; 0: only at the end)")
-    lv.add_argument("--block-ms", type=float, default=20.0,
-                    help="file input: the audio arrives in blocks of this many ms, as from a microphone (20)")
+    lv.add_argument("--block-ms", type=float, default=10.0,
+                    help="the audio arrives in blocks of this many ms: the microphone's blocks, and a file's "
+                         "(paced as a microphone would deliver it); 10, one MFCC hop: a frame waits for no "
+                         "more of the audio than its look-ahead")
     lv.set_defaults(func=_live)
 
     po = sub.add_parser("ports", help="list the serial ports and HID devices")
