@@ -2,9 +2,10 @@
 
 .PHONY: model experiments model-card
 
-model: venv all                              ## rebuild the default model from the data (stage A, B, C, export)
+model: venv all                              ## rebuild the default and the live model from the data (stage A, B, C, export)
 	PYTHONPATH=training OMP_NUM_THREADS=1 $(VPY) -m avanim_train.corpus build
 	PYTHONPATH=training OMP_NUM_THREADS=1 $(VPY) -m avanim_train.pipeline default
+	PYTHONPATH=training OMP_NUM_THREADS=1 $(VPY) -m avanim_train.pipeline default --name live --context 29,3,1 --epochs 36 --ship
 	PYTHONPATH=training $(VPY) -m avanim_train.card
 
 experiments: venv all                        ## the paper's experiments for the model card (resumable)
@@ -15,7 +16,7 @@ model-card: venv all                         ## rewrite models/MODEL_CARD.md fro
 	PYTHONPATH=training $(VPY) -m avanim_train.card
 
 .PHONY: eval
-EVAL_MODELS ?= $(wildcard models/default.avm models/large.avm)
+EVAL_MODELS ?= $(wildcard models/default.avm models/live.avm)
 
 eval: python-install                         ## real-voice figures of the shipped models and the envelope follower, per group
 	PYTHONPATH=training OMP_NUM_THREADS=1 $(VPY) -m avanim_train.realeval --models $(EVAL_MODELS) \

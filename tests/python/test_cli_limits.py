@@ -381,13 +381,16 @@ def test_mismatched_onnx_export_is_refused(cli_env: dict, models: ModelSet, wav:
     proc = run_cli(cli_env, "animate", str(wav), "--csv", str(out), "--model", str(models.float_avm),
                    "--backend", "onnx", "--onnx", str(models.dir / "float.onnx"))
     assert proc.returncode == 0, proc.stderr
-    large, default = REPO / "models" / "large.onnx", REPO / "models" / "default.avm"
-    if large.is_file() and default.is_file():  # the shipped pair of issue 13
-        out.unlink()
-        proc = run_cli(cli_env, "animate", str(wav), "--csv", str(out), "--model", str(default),
-                       "--backend", "onnx", "--onnx", str(large))
-        _one_line_error(proc, "large.onnx", "default.avm", "not the export of this .avm", "hidden 128/128/128")
-        assert not out.exists()
+    # two shipped files of the same sizes and window that are still not a pair: the live
+    # model's export (one frame per window, 3 of the look-ahead) with the default's .avm
+    live, default = REPO / "models" / "live.onnx", REPO / "models" / "default.avm"
+    assert live.is_file() and default.is_file()
+    out.unlink()
+    proc = run_cli(cli_env, "animate", str(wav), "--csv", str(out), "--model", str(default),
+                   "--backend", "onnx", "--onnx", str(live))
+    _one_line_error(proc, "live.onnx", "default.avm", "not the export of this .avm",
+                    "1 frame(s) of 46 AAM outputs", "3 frame(s) of 46 AAM outputs")
+    assert not out.exists()
     # an --onnx the C core would silently not use is refused too
     proc = run_cli(cli_env, "animate", str(wav), "--csv", str(out), "--model", str(models.float_avm),
                    "--onnx", str(models.dir / "float.onnx"))

@@ -61,7 +61,7 @@ def figure(curve: dict, out: Path, split: str) -> Path:
         ax.set_title(title, fontsize=10)
         ax.axvspan(45, 90, color="orange", alpha=0.08, lw=0)
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"one network size and recipe at six look-aheads ({split} speakers); shaded: 45 to 90 ms, "
+    fig.suptitle(f"one network size and recipe at {len(ms)} look-aheads ({split} speakers); shaded: 45 to 90 ms, "
                  "where viewers notice the sound ahead of the mouth (ITU-R BT.1359)", fontsize=9)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -89,16 +89,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--from-json", type=Path, default=None, help="draw and print from an earlier --json")
     ap.add_argument("--figure", type=Path, default=None)
     ap.add_argument("--markdown", type=Path, default=None)
+    ap.add_argument("--merge", action="store_true",
+                    help="keep the points already in --json (same split) and score only the models it lacks")
     args = ap.parse_args(argv)
     if args.from_json:
         curve = json.loads(args.from_json.read_text())["curve"]
     else:
-        models = {ms: EXP / args.pattern.format(ms=ms) for ms in POINTS}
+        curve = {}
+        if args.merge and args.json and args.json.exists():
+            old = json.loads(args.json.read_text())
+            if old.get("split") != args.split:
+                ap.error(f"{args.json} holds the {old.get('split')} split, not {args.split}")
+            curve = old["curve"]
+        models = {ms: EXP / args.pattern.format(ms=ms) for ms in POINTS if str(ms) not in curve}
         missing = [str(p) for p in models.values() if not p.exists()]
         if missing:
             print("lookahead_curve: missing " + ", ".join(missing), file=sys.stderr)
             models = {k: v for k, v in models.items() if v.exists()}
-        curve = {str(k): v for k, v in score(args.split, models).items()}
+        curve.update({str(k): v for k, v in score(args.split, models).items()})
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"split": args.split, "curve": curve}, indent=1, default=float) + "\n")

@@ -447,7 +447,8 @@ def card_section(test: dict, ablations: dict | None, figure_rel: str | None) -> 
     now = _now_rows(res, groups)
     if now:
         lines += ["### Now", "",
-                  "The shipped models beside the envelope follower of hobby jaw boards and the ceiling (stage A's "
+                  "The shipped models (default.avm and live.avm) and session 8's (default and large: no longer "
+                  "shipped) beside the envelope follower of hobby jaw boards and the ceiling (stage A's "
                   "targets from the same phones). **false_shut** (issue 21, `metrics.false_shut_segments`): of "
                   "the vowels and /t d n s z l k g ng th dh sh zh ch jh hh y r/ of 50 ms or more with no "
                   "/p b m f v w/ or pause beside them, the share whose minimum mouth_open (the segment less "
@@ -522,7 +523,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m avanim_train.realeval", description=__doc__.split("\n")[0])
     ap.add_argument("--split", choices=("test", "val"), default="test")
     ap.add_argument("--models", nargs="*", default=None, metavar="PATH[=LABEL]",
-                    help="models to score (default: models/default.avm and models/large.avm); "
+                    help="models to score (default: models/default.avm and models/live.avm); "
                          "LABEL names a model's rows")
     ap.add_argument("--ceiling", action="store_true", help="also stage A's targets (needs training/work/models/stage_a.pt)")
     ap.add_argument("--no-envelope", action="store_true")
@@ -560,7 +561,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote the Real voices section of {ROOT / 'models' / 'MODEL_CARD.md'}")
         return 0
     if args.models is None:
-        args.models = [str(p) for p in (ROOT / "models" / "default.avm", ROOT / "models" / "large.avm") if p.exists()]
+        args.models = [str(p) for p in (ROOT / "models" / "default.avm", ROOT / "models" / "live.avm") if p.exists()]
     models: list[tuple[Path, str]] = []
     for spec in args.models:
         path, _, label = spec.partition("=")

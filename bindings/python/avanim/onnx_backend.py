@@ -228,12 +228,16 @@ def check_export(model: Model, onnx_path: str | os.PathLike) -> None:
     lstm_txt = "/".join(fmt(h) for h in have_lstm) or "none"
     out_dims = g["output"]
     out_aam = out_dims[-1] if out_dims else (out_have // k_vb if isinstance(out_have, int) else None)
+    out_frames = out_dims[1] if len(out_dims) == 3 else None
     win = g["input"][1] if len(g["input"]) == 3 else None
+    heads_have = g["gemm"][2] if len(g["gemm"]) >= 3 else 0
     name = model.path if model.path is not None else "the model"
     raise ValueError(
         f"{onnx_path}: the graph has window {fmt(win)}, LSTM hidden {lstm_txt}, dense {fmt(dense_have)}, "
-        f"{fmt(out_aam)} AAM outputs; {name} has window {want_in[1]}, hidden {h1}/{h2}/{h2}, dense {dense}, "
-        f"{n_aam} AAM outputs: the .onnx is not the export of this .avm")
+        f"{fmt(out_frames)} frame(s) of {fmt(out_aam)} AAM outputs per window, gate head outputs "
+        f"{fmt(heads_have)}; {name} has window {want_in[1]}, hidden {h1}/{h2}/{h2}, dense {dense}, "
+        f"{k_vb} frame(s) of {n_aam} AAM outputs per window, gate head outputs {k_vb * n_gates}: "
+        "the .onnx is not the export of this .avm")
 
 
 def synthesize(model: Model, aam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
