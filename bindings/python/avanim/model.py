@@ -226,7 +226,10 @@ class Model:
     """A loaded model: the C view (:class:`CModel`), the sections the
     Python side reads, and where it came from (``path`` is None for bytes)."""
 
-    def __init__(self, blob: bytes, path: Path | None = None):
+    def __init__(self, blob: "bytes | str | os.PathLike[str]", path: Path | None = None):
+        if isinstance(blob, (str, os.PathLike)):  # Model("x.avm") is load_model("x.avm")
+            self.__dict__.update(load_model(blob).__dict__)
+            return
         self.path = path
         self.c = CModel(blob, name=str(path) if path else "model")
         self.sections = read_sections(bytes(self.c.blob))
