@@ -50,10 +50,20 @@ def figure(curve: dict, out: Path, split: str) -> Path:
 
     ms = sorted(int(k) for k in curve)
     fig, axes = plt.subplots(1, 4, figsize=(14, 3.4))
+    counts = {"closure_hit": "n_bilabial", "rest_closed": "n_silence", "false_shut": "n_open"}
+    ylims = {"closure_hit": (0.7, 1.0), "rest_closed": (0.7, 1.0), "false_shut": (0.0, 0.3), "r": (0.3, 0.8)}
     for ax, key, title in zip(axes, ("closure_hit", "rest_closed", "false_shut", "r"),
                               ("closure on /p b m/", "rest in pauses", "false_shut", "r (phone openness)")):
         for cond, style in (("clean", "-o"), ("babble", "--s")):
-            ax.plot(ms, [curve[str(m) if str(m) in curve else m][cond][key] for m in ms], style, label=cond)
+            pts = [curve[str(m) if str(m) in curve else m][cond] for m in ms]
+            y = np.array([p[key] for p in pts], np.float64)
+            if key in counts:  # a share: its binomial 95 % interval
+                n = np.array([max(int(p.get(counts[key], 0)), 1) for p in pts], np.float64)
+                err = 1.96 * np.sqrt(np.clip(y * (1 - y), 0, None) / n)
+                ax.errorbar(ms, y, yerr=err, fmt=style, capsize=3, label=cond)
+            else:
+                ax.plot(ms, y, style, label=cond)
+        ax.set_ylim(*ylims[key])
         ax.set_xscale("log")
         ax.set_xticks(ms)
         ax.set_xticklabels([str(m) for m in ms])
@@ -61,8 +71,9 @@ def figure(curve: dict, out: Path, split: str) -> Path:
         ax.set_title(title, fontsize=10)
         ax.axvspan(45, 90, color="orange", alpha=0.08, lw=0)
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"one network size and recipe at {len(ms)} look-aheads ({split} speakers); shaded: 45 to 90 ms, "
-                 "where viewers notice the sound ahead of the mouth (ITU-R BT.1359)", fontsize=9)
+    fig.suptitle(f"one network size and recipe at {len(ms)} look-aheads ({split} speakers; bars: binomial 95 % "
+                 "intervals); shaded: 45 to 90 ms, where viewers notice the sound ahead of the mouth (ITU-R BT.1359)",
+                 fontsize=9)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
