@@ -468,9 +468,28 @@ def main() -> int:
               "`training/data/splits.json`, `training/data/corpus_report.json`.",
               "- Phone alignments by pocketsphinx forced alignment (`training/data/align_*.tsv.gz`) "
               "and flite's own timings.", ""]
-    (P.MODELS / "MODEL_CARD.md").write_text("\n".join(lines) + "\n")
-    print(f"wrote {P.MODELS / 'MODEL_CARD.md'}")
+    out = card_path()
+    out.write_text("\n".join(lines) + "\n")
+    if out.name != "MODEL_CARD.md":
+        print(f"models/MODEL_CARD.md has sections written by hand that this generator does not make: "
+              f"left as it is, the generated card is in {out}")
+    print(f"wrote {out}")
     return 0
+
+
+#: The first line of a card whose sections are partly written by hand (the
+#: shipped one since session 10): the generator must not overwrite it.
+HAND_WRITTEN = "Partly generated and partly written by hand"
+
+
+def card_path() -> Path:
+    """Where to write: models/MODEL_CARD.md, unless that card has
+    hand-written sections (:data:`HAND_WRITTEN`), which rewriting it from the
+    results alone would lose; then models/MODEL_CARD.generated.md beside it."""
+    card = P.MODELS / "MODEL_CARD.md"
+    if card.exists() and HAND_WRITTEN in card.read_text(errors="replace"):
+        return P.MODELS / "MODEL_CARD.generated.md"
+    return card
 
 
 if __name__ == "__main__":
