@@ -37,6 +37,7 @@ def test_tracked_masks() -> None:
         s1lips.tracked(rec, "dlib")
 
 
+@pytest.mark.skipif(not s1lips.AUDIO.is_dir(), reason="GRID s1's audio (../shared/data) not available")
 def test_check_on_the_committed_lips() -> None:
     """A system that plays back the project's own track scores r 1 against it
     and never shuts where the lips are open; the committed file has both
