@@ -58,6 +58,9 @@ class JsonLinesSink:
     so a reader gets each frame when it exists."""
 
     name = "stdout"
+    #: Live hands this sink each frame's latency so far (``latency_s``), for
+    #: the line to carry; any sink may set it.
+    takes_latency = True
 
     def __init__(self, out: IO[str], names: list[str]):
         self.out, self.names = out, names
@@ -98,7 +101,8 @@ class LiveStats:
 
 class Live:
     """Sends each block of frames to ``sinks`` (objects with ``name`` and
-    ``send_block(frames, weights)``) as the source makes it. Attach it to a
+    ``send_block(frames, weights)``, or ``send_block(frames, weights,
+    latency_s=...)`` where the sink sets ``takes_latency``) as the source makes it. Attach it to a
     source with ``source.on_frames = live.on_frames``; the source is then
     read by :meth:`run` (no controller) or by a :class:`Streamer` (which
     also sends to the controller)."""
@@ -131,13 +135,13 @@ class Live:
         self.stats.frames += len(frames)
         heard = t0 + np.asarray(frames.time_s, dtype=np.float64)
         for s in self.sinks:
-            if isinstance(s, JsonLinesSink):  # the line carries its own latency, taken as it is written
+            if getattr(s, "takes_latency", False):  # the sink records the latency as it writes
                 lat = self.clock() - heard
                 s.send_block(frames, w, latency_s=lat)
-                self.stats.add(s.name, list(lat))
-                continue
-            s.send_block(frames, w)
-            self.stats.add(s.name, list(self.clock() - heard))
+            else:
+                s.send_block(frames, w)
+                lat = self.clock() - heard
+            self.stats.add(s.name, list(lat))
         if self.report_every_s:
             self._report()
 
