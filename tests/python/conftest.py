@@ -115,6 +115,7 @@ class CTool:
 C_TOOLS = {
     "mfcc_dump": CTool("build/san/mfcc_dump", ("tests/c/mfcc_dump.c",)),
     "avanim_run": CTool("build/san/tools/avanim_run", ("libavanim/tools/avanim_run.c",)),
+    "avanim_pieces": CTool("build/san/tools/avanim_pieces", ("libavanim/tools/avanim_pieces.c",)),
 }
 
 _build_results: dict[str, Path | str] = {}
@@ -151,6 +152,12 @@ def mfcc_dump() -> Path:
 def avanim_run() -> Path:
     """Path of the built ``build/san/tools/avanim_run``."""
     return _build("avanim_run")
+
+
+@pytest.fixture(scope="session")
+def avanim_pieces() -> Path:
+    """Path of the built ``build/san/tools/avanim_pieces``."""
+    return _build("avanim_pieces")
 
 
 # ------------------------------------------------------------ speech data

@@ -9,7 +9,11 @@
 - the int8 variant choice: the fastest one within the error limit;
 - the line format: the fields the lead reads (ratio, peer, gmacs,
   peak_share) with the values the arithmetic gives;
-- the peak: lanes x issue rate x the clock of /proc/cpuinfo.
+- the peak: lanes x issue rate x the clock of /proc/cpuinfo;
+- the pieces of a frame (``bench pieces``): how many of each a frame calls,
+  against a hand count and against the MAC count, their sum and its line
+  with injected times, and ``avanim_pieces``' lines on a real model file
+  (that every piece the sum needs is there, at the model's shapes).
 
 No wall-clock time is measured or asserted.
 """
@@ -138,3 +142,112 @@ def test_peak_is_lanes_times_rate_times_clock() -> None:
     assert other.rates == "assumed-zen4"
     f = _fields(bench.peak_line(p))
     assert (f["kernel"], f["clock_ghz"], f["peak_gmacs"]) == ("avx512vnni", "2.596", "83.1")
+
+
+# ------------------------------------------------------------------ pieces
+
+
+def test_piece_counts_match_the_hand_count(tiny) -> None:
+    """K_A = 9, L = 5, R = 3, s = 2 (SHAPE), gates on."""
+    exact = bench.piece_counts(tiny, "exact")
+    assert exact["step"] == {"l1f": 9, "l1b": 9, "l2f": 6, "l2b": 4}
+    assert exact["input"] == {"l1f": 2, "l1b": 2, "l2f": 6, "l2b": 4}
+    assert exact["zero_start"] == {"l1f": 1, "l1b": 1, "l2f": 1, "l2b": 1}
+    assert exact["dense"] == {"dns1": 1, "dout": 1, "gate": 1}
+    assert (exact["mfcc"], exact["aam"]) == ({"mfcc": 2}, {"aam": 1})
+    stream = bench.piece_counts(tiny, "streaming")
+    assert stream["step"] == {"l1f": 2, "l1b": 5, "l2f": 2, "l2b": 4}
+    assert stream["input"] == {"l1f": 2, "l1b": 2, "l2f": 2, "l2b": 4}
+    assert stream["zero_start"] == {"l1f": 0, "l1b": 1, "l2f": 0, "l2b": 1}
+    with pytest.raises(ValueError):
+        bench.piece_counts(tiny, "batch")
+
+
+@pytest.mark.parametrize("schedule", ["exact", "streaming"])
+def test_piece_counts_make_the_mac_count(tiny, schedule) -> None:
+    """The pieces a frame calls do exactly the matrix products counted."""
+    counts = bench.piece_counts(tiny, schedule)
+    assert bench.piece_macs(tiny, counts) == bench.macs_per_frame(tiny, schedule)["matrix"]
+
+
+def _times(counts) -> dict:
+    us = {}
+    for i, name in enumerate(counts["step"]):
+        us[("step", name)] = 1.0 + i      # l1f 1, l1b 2, l2f 3, l2b 4
+        us[("product", name)] = 0.25 * (1.0 + i)
+        us[("input", name)] = 0.5
+    for name in counts["dense"]:
+        us[("dense", name)] = 0.1
+    us[("mfcc", "mfcc")] = 2.0
+    us[("aam", "aam")] = 1.5
+    return us
+
+
+def test_pieces_sum_and_line(tiny) -> None:
+    counts = bench.piece_counts(tiny, "exact")
+    parts = bench.pieces_sum(counts, _times(counts))
+    # products: (9-1) 0.25 + (9-1) 0.5 + (6-1) 0.75 + (4-1) 1.0 = 2 + 4 + 3.75 + 3
+    assert parts["products"] == pytest.approx(12.75)
+    # gates: 9 0.75 + 9 1.5 + 6 2.25 + 4 3.0
+    assert parts["gates"] == pytest.approx(6.75 + 13.5 + 13.5 + 12.0)
+    assert parts["inputs"] == pytest.approx(0.5 * (2 + 2 + 6 + 4))
+    assert parts["dense"] == pytest.approx(0.3)
+    assert (parts["mfcc"], parts["aam"]) == (pytest.approx(4.0), pytest.approx(1.5))
+    total = 12.75 + 45.75 + 7.0 + 0.3 + 4.0 + 1.5
+    assert parts["sum"] == pytest.approx(total)
+    line = bench.pieces_line("tiny", "exact", parts, 70.0,
+                             {"onnxruntime": 300.0, "onnxruntime-int8": 142.6})
+    f = _fields(line)
+    assert line.startswith("bench pieces model=tiny schedule=exact ")
+    # the goal: the faster peer (int8, 142.6 us) over 2
+    assert (f["goal_us"], f["goal_ratio"], f["peer"]) == ("71.3", "2", "onnxruntime-int8")
+    assert (f["sum_us"], f["us_per_frame"]) == (f"{total:.1f}", "70.0")
+    assert f["sum_over_goal"] == f"{total / 71.3:.2f}"
+    assert f["gates_us"] == "45.8" and f["mfcc_us"] == "4.0"
+    stream = bench.pieces_line("tiny", "streaming", parts, 70.0, {"onnxruntime": 90.0})
+    assert _fields(stream)["goal_us"] == "30.0"
+
+
+def test_pieces_tool_lines(tiny, avanim_pieces, tmp_path) -> None:
+    path = tmp_path / "tiny.avm"
+    path.write_bytes(write_avm(tiny))
+    out = subprocess.run([str(avanim_pieces), str(path), "--seconds", "0.001"], check=True,
+                         capture_output=True, text=True).stdout
+    us = bench.parse_pieces(out)
+    for schedule in ("exact", "streaming"):
+        counts = bench.piece_counts(tiny, schedule)
+        parts = bench.pieces_sum(counts, us)    # every piece it needs is there
+        assert parts["sum"] > 0
+    rows = {(m[0], m[1]): (int(m[2]), int(m[3])) for m in
+            re.findall(r"^piece op=(\w+) layer=(\w+) rows=(\d+) cols=(\d+)", out, re.M)}
+    layers = {"l1f": tiny.l1fw, "l1b": tiny.l1bw, "l2f": tiny.l2fw, "l2b": tiny.l2bw}
+    for name, layer in layers.items():
+        assert rows[("input", name)] == tuple(layer.W.shape)
+        assert rows[("step", name)] == rows[("product", name)] == tuple(layer.U.shape)
+    assert rows[("dense", "dns1")] == tuple(tiny.dns1.W.shape)
+    assert rows[("dense", "dout")] == tuple(tiny.dout.W.shape)
+    assert rows[("dense", "gate")] == tuple(tiny.gates.layer.W.shape)
+    assert all(v > 0 for v in us.values())
+
+
+@pytest.mark.parametrize("args, message", [
+    (["missing.avm"], "cannot open the model"),
+    (["MODEL", "--seconds", "0"], "--seconds takes"),
+    (["MODEL", "--seconds", "x"], "--seconds takes"),
+    (["MODEL", "--bogus"], "usage"),
+    ([], "usage"),
+])
+def test_pieces_tool_refuses(tiny, avanim_pieces, tmp_path, args, message) -> None:
+    path = tmp_path / "tiny.avm"
+    path.write_bytes(write_avm(tiny))
+    argv = [str(path) if a == "MODEL" else str(tmp_path / a) if a.endswith(".avm") else a
+            for a in args]
+    proc = subprocess.run([str(avanim_pieces), *argv], capture_output=True, text=True)
+    assert proc.returncode == 2 and message in proc.stderr and proc.stdout == ""
+
+
+def test_pieces_tool_refuses_a_broken_model(avanim_pieces, tmp_path) -> None:
+    path = tmp_path / "broken.avm"
+    path.write_bytes(b"AVM1" + bytes(60))
+    proc = subprocess.run([str(avanim_pieces), str(path)], capture_output=True, text=True)
+    assert proc.returncode == 2 and "broken.avm" in proc.stderr and proc.stdout == ""

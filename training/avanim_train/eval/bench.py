@@ -26,6 +26,9 @@ then runs the C core over speech with both schedules (``build/avanim_run
     bench model=M schedule=exact us_per_frame=... ratio=... peer=... kernel=... rtf=...
           state_bytes=... model_bytes=... macs_per_frame=... matrix_macs=... gmacs=... peak_share=...
     bench model=M schedule=streaming ...
+    bench pieces model=M schedule=S sum_us=... us_per_frame=... goal_us=... goal_ratio=...
+          peer=... sum_over_goal=... products_us=... gates_us=... inputs_us=...
+          dense_us=... mfcc_us=... aam_us=...
 
 ratio = the faster peer's us_per_frame / ours (> 1: the C core is faster;
 ``peer=`` names it). The ONNX graph is exactly the exact schedule's network,
@@ -44,6 +47,14 @@ multiplies, and the two are checked against each other); ``gmacs`` is
 over the core's int8 peak (:func:`peak`, docs/performance.md: the multiply
 instruction of the kernel the core picks, its lanes, its issue rate, the
 clock of /proc/cpuinfo).
+
+``pieces`` is the frame as the sum of its pieces, each timed alone in a
+hot loop at the model's shapes by ``build/avanim_pieces`` (:func:`piece_counts`
+says how many of each a frame calls), beside the frame's own time and the
+goal's: the faster peer's time over 2 (exact) or 3 (streaming). The sum is
+within about 10 % of the frame (in the frame the next W x overlaps the
+previous step's gates), so ``sum_over_goal`` says how much faster the pieces
+must get, on average, for the goal (docs/performance.md section 5).
 
 kernel= is the matrix kernel the core used (libavanim/src/kernels_simd.h);
 --all-kernels adds a line per schedule for every kernel this CPU has
@@ -77,6 +88,7 @@ RUN = ROOT / "build" / "avanim_run"
 GRID = paths.SHARED / "grid-s1" / "audio"
 
 KERNELS = ROOT / "build" / "avanim_kernels"
+PIECES = ROOT / "build" / "avanim_pieces"
 SIZES = {  # name: (hidden1, hidden2, dense)
     "h64": (64, 64, 256),
     "h128": (128, 128, 512),
@@ -165,6 +177,104 @@ def macs_per_frame(model: AvmModel, schedule: str) -> dict[str, int]:
     peep = 3 * h1 * (st1f + st1b) + 3 * h2 * (st2f + st2b)
     return {"pair1": int(pair1), "pair2": int(pair2), "dense": int(dense),
             "matrix": int(pair1 + pair2 + dense), "peep": int(peep)}
+
+
+# ----------------------------------------------------------------- the pieces
+
+
+def piece_counts(model: AvmModel, schedule: str) -> dict[str, dict[str, int]]:
+    """How many times one output frame of the schedule calls each piece that
+    ``build/avanim_pieces`` times (docs/performance.md section 5), by op and
+    layer: ``step`` (U h and the gates of one LSTM step), ``input`` (W x of
+    one input), ``dense``, ``mfcc`` (one MFCC frame) and ``aam`` (one AAM
+    vector); and under ``zero_start`` the runs that start from h = 0, whose
+    first step skips U h (nnet.c), so one ``product`` each comes off.
+
+    The steps and inputs are those of :func:`macs_per_frame` (the same
+    schedules): exact, pair 1 both directions over the K_A frames with the W
+    x of the s new frames (the ring), pair 2 forward L+1 and backward K_A-L
+    steps with their W x; streaming, pair 1 forward s steps and backward R+s,
+    the W x of the s new frames for each, pair 2 forward s and backward R+1
+    steps with their W x. s MFCC frames and one AAM vector per output frame.
+    """
+    c = model.conf
+    k_a, left, right, s = c.window, c.left, c.right, c.stride
+    if schedule == "exact":
+        steps = {"l1f": k_a, "l1b": k_a, "l2f": left + 1, "l2b": k_a - left}
+        zero = {"l1f": 1, "l1b": 1, "l2f": 1, "l2b": 1}
+    elif schedule == "streaming":
+        steps = {"l1f": s, "l1b": right + s, "l2f": s, "l2b": right + 1}
+        zero = {"l1f": 0, "l1b": 1, "l2f": 0, "l2b": 1}
+    else:
+        raise ValueError(f"schedule {schedule!r}")
+    inputs = {"l1f": s, "l1b": s, "l2f": steps["l2f"], "l2b": steps["l2b"]}
+    dense = {"dns1": 1, "dout": 1}
+    if model.gates is not None:
+        dense["gate"] = 1
+    return {"step": steps, "input": inputs, "dense": dense, "zero_start": zero,
+            "mfcc": {"mfcc": s}, "aam": {"aam": 1}}
+
+
+def piece_macs(model: AvmModel, counts: dict[str, dict[str, int]]) -> int:
+    """The matrix multiply-adds of the counted pieces (U h of every step, W x
+    of every input, the dense layers): :func:`macs_per_frame`'s ``matrix``."""
+    layers = {"l1f": model.l1fw, "l1b": model.l1bw, "l2f": model.l2fw, "l2b": model.l2bw}
+    total = 0
+    for name, n in counts["step"].items():
+        total += n * _lstm_macs(layers[name])[1]
+    for name, n in counts["input"].items():
+        total += n * _lstm_macs(layers[name])[0]
+    dense = {"dns1": model.dns1, "dout": model.dout}
+    if model.gates is not None:
+        dense["gate"] = model.gates.layer
+    for name, n in counts["dense"].items():
+        total += n * int(dense[name].W.size)
+    return total
+
+
+def parse_pieces(text: str) -> dict[tuple[str, str], float]:
+    """``avanim_pieces``' lines: {(op, layer): us per call}."""
+    out = {}
+    for m in re.finditer(r"^piece op=(\w+) layer=(\w+) .*\bus=([\d.]+)$", text, re.M):
+        out[(m.group(1), m.group(2))] = float(m.group(3))
+    return out
+
+
+def pieces_sum(counts: dict[str, dict[str, int]], us: dict[tuple[str, str], float]
+              ) -> dict[str, float]:
+    """us per output frame of the pieces, summed by kind: ``products`` (U h),
+    ``gates`` (a step less its product), ``inputs`` (W x), ``dense``,
+    ``mfcc``, ``aam`` and ``sum`` (all)."""
+    products = gates = 0.0
+    for name, n in counts["step"].items():
+        prod = us[("product", name)]
+        products += (n - counts["zero_start"][name]) * prod
+        gates += n * max(us[("step", name)] - prod, 0.0)
+    inputs = sum(n * us[("input", name)] for name, n in counts["input"].items())
+    dense = sum(n * us[("dense", name)] for name, n in counts["dense"].items())
+    mfcc = counts["mfcc"]["mfcc"] * us[("mfcc", "mfcc")]
+    aam = counts["aam"]["aam"] * us[("aam", "aam")]
+    parts = {"products": products, "gates": gates, "inputs": inputs, "dense": dense,
+             "mfcc": mfcc, "aam": aam}
+    parts["sum"] = sum(parts.values())
+    return parts
+
+
+GOAL_RATIO = {"exact": 2.0, "streaming": 3.0}  # issue 26: against the faster peer
+
+
+def pieces_line(name: str, schedule: str, parts: dict[str, float], us: float,
+               peers: dict[str, float]) -> str:
+    """The frame as the sum of its pieces, each at its hot-loop speed, beside
+    the frame's own time and the goal's (the faster peer's time over the goal
+    ratio)."""
+    peer, peer_us = pick_peer(peers)
+    goal = peer_us / GOAL_RATIO[schedule]
+    kinds = " ".join(f"{k}_us={parts[k]:.1f}" for k in
+                     ("products", "gates", "inputs", "dense", "mfcc", "aam"))
+    return (f"bench pieces model={name} schedule={schedule} sum_us={parts['sum']:.1f} "
+            f"us_per_frame={us:.1f} goal_us={goal:.1f} goal_ratio={GOAL_RATIO[schedule]:g} "
+            f"peer={peer} sum_over_goal={parts['sum'] / goal:.2f} {kinds}")
 
 
 # ---------------------------------------------------------------- the peak
@@ -506,6 +616,8 @@ def bench_one(name: str, avm: Path, onnx_path: Path, pcm: Path, signal: np.ndarr
     kernels: list[str | None] = [None]
     if all_kernels:
         kernels += kernels_available()
+    pieces = parse_pieces(subprocess.run([str(PIECES), str(avm), "--seconds", f"{seconds / 6:g}"],
+                                         check=True, capture_output=True, text=True).stdout)
     for kernel in kernels:
         for schedule in ("exact", "streaming"):
             r = run_c(avm, pcm, schedule, seconds, kernel)
@@ -513,6 +625,10 @@ def bench_one(name: str, avm: Path, onnx_path: Path, pcm: Path, signal: np.ndarr
                              kernel is not None, float(r["rtf"]), int(r["state_bytes"]),
                              avm.stat().st_size, info.get("macs_per_frame_" + schedule, "?"),
                              counts[schedule]["matrix"], pk.gmacs), flush=True)
+            if kernel is None:
+                parts = pieces_sum(piece_counts(model, schedule), pieces)
+                print(pieces_line(name, schedule, parts, float(r["us_per_frame"]), peers),
+                      flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
