@@ -19,6 +19,10 @@
  * Cortex-M7), and a last single stage if their number is odd. Per frame it
  * does no trigonometry and no division: every twiddle comes from the table.
  *
+ * On x86-64 the paired stages and the split pass run four values at a time
+ * in AVX2 (frontend_x86.c) when the matrix kernel in use has AVX2
+ * (kernels_dispatch.c), with the same bits.
+ *
  * Table: the n/2 complex values W^k = (cos, -sin)(2 pi k / n), k < n/2,
  * interleaved, n floats. The complex FFT of size n/2 needs
  * exp(-2 pi j i / (n/2)) = W^(2i), the split pass needs W^k, k <= n/4, so one
@@ -26,6 +30,7 @@
  */
 #include "avanim.h"
 #include "frontend.h"
+#include "kernels_simd.h"
 #include "mathf.h"
 
 static int valid_size(uint32_t n)
@@ -199,17 +204,26 @@ static void radix2x2_stages(float *z, uint32_t nc, uint32_t half, const float *t
     }
 }
 
-/* In-place forward DFT of the nc = n/2 complex values in z (nc >= 8). */
-static void complex_fft(float *z, uint32_t nc, const float *table)
+/* In-place forward DFT of the nc = n/2 complex values in z (nc >= 8).
+ * simd: the paired stages through AVX2 (frontend_x86.c, the same bits). */
+static void complex_fft(float *z, uint32_t nc, const float *table, int simd)
 {
     uint32_t half = 4;
 
     bit_reverse(z, nc);
     radix4_first_pass(z, nc);
-    for (; 4 * half <= nc; half *= 4)
+    for (; 4 * half <= nc; half *= 4) {
+#if AV_SIMD_X86
+        if (simd) { /* half is 4, 16, 64, ...: whole vectors of i */
+            av_fft_stage_pair_avx2(z, nc, half, table);
+            continue;
+        }
+#endif
         radix2x2_stages(z, nc, half, table);
+    }
     if (half < nc)
         radix2_stage(z, nc, half, table);
+    (void)simd;
 }
 
 /* ------------------------------------------------------- split pass */
@@ -236,10 +250,15 @@ static void split_pair(const float *z, uint32_t nc, uint32_t k, const float *tab
 
 void av_rfft_power(const float *table, uint32_t n, float *buf, float *power)
 {
-    uint32_t nc = n / 2, k;
+    uint32_t nc = n / 2, k = 1;
     float dc, nyq;
+#if AV_SIMD_X86
+    const int simd = av_frontend_lanes() >= 8u; /* the path of the matrix kernel in use */
+#else
+    const int simd = 0;
+#endif
 
-    complex_fft(buf, nc, table);
+    complex_fft(buf, nc, table, simd);
 
     /* Z[0] pairs with itself: X[0] = Re + Im, X[n/2] = Re - Im. */
     dc = buf[0] + buf[1];
@@ -247,7 +266,12 @@ void av_rfft_power(const float *table, uint32_t n, float *buf, float *power)
     power[0] = dc * dc;
     power[nc] = nyq * nyq;
 
-    for (k = 1; k < nc / 2; k++)
+#if AV_SIMD_X86
+    if (simd)
+        for (; k + 4u <= nc / 2; k += 4u)
+            av_fft_split4_avx2(buf, nc, k, table, power);
+#endif
+    for (; k < nc / 2; k++)
         split_pair(buf, nc, k, table, power);
 
     /* Z[n/4] pairs with itself too: X[n/4] = conj Z[n/4]. */

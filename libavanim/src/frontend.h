@@ -24,6 +24,21 @@ void av_rfft_init(float *table, uint32_t n);
  * b = 0 .. n/2. buf (n floats) is used as scratch and destroyed. */
 void av_rfft_power(const float *table, uint32_t n, float *buf, float *power);
 
+/* frontend_x86.c (x86-64 only, AVX2; the same bits as the scalar code):
+ * fft.c's pair of radix-2 stages of span half and 2 half (half a multiple of
+ * 4, 4 half <= nc), and its split pass for k = k0 .. k0 + 3
+ * (0 < k0, k0 + 3 < nc / 2). */
+void av_fft_stage_pair_avx2(float *z, uint32_t nc, uint32_t half, const float *table);
+void av_fft_split4_avx2(const float *z, uint32_t nc, uint32_t k0, const float *table,
+                        float *power);
+/* av_logf of x[0..7] into y (x == y allowed) where all eight are positive
+ * normal finite numbers: 1; else 0 and nothing written. */
+int av_logf8_avx2(const float *x, float *y);
+/* mfcc.c's folded DCT-II sums (before the scale) of the cepstra
+ * k0 .. k0 + 7 (k0 even) from the folded log energies l (n_mels of them) and
+ * the cosine table dct (4 n_mels), into acc[0..7]. */
+void av_dct8_avx2(const float *l, uint32_t n_mels, const float *dct, uint32_t k0, float *acc);
+
 /* ---------------------------------------------------------------- MFCC */
 
 typedef struct {

@@ -110,16 +110,17 @@ typedef struct {
     unsigned need;          /* AV_CPU_* the CPU must have */
     av_gemv_s8s16_fn *gemv; /* NULL: not built for this target */
     uint32_t gate_lanes;
+    uint32_t frontend_lanes; /* floats per vector of the front end (frontend_x86.c); 0: scalar */
 } av_kernel_desc;
 
 static const av_kernel_desc kernels[AV_KERNEL_COUNT] = {
-    {AV_KERNEL_AVX512VNNI, "avx512vnni", AV_CPU_AVX512 | AV_CPU_VNNI, AV_IF_X86(av_gemv_s8s16_avx512vnni), 16},
-    {AV_KERNEL_AVX512BW, "avx512bw", AV_CPU_AVX512, AV_IF_X86(av_gemv_s8s16_avx512bw), 16},
-    {AV_KERNEL_AVX2, "avx2", AV_CPU_AVX2, AV_IF_X86(av_gemv_s8s16_avx2), 8},
-    {AV_KERNEL_SSE41, "sse41", AV_CPU_SSE41, AV_IF_X86(av_gemv_s8s16_sse41), 4},
-    {AV_KERNEL_SDOT, "sdot", AV_CPU_DOTPROD, AV_IF_SDOT(av_gemv_s8s16_sdot), 4},
-    {AV_KERNEL_NEON, "neon", 0, AV_IF_NEON(av_gemv_s8s16_neon), 4},
-    {AV_KERNEL_C, "c", 0, AV_GEMV_C, 0},
+    {AV_KERNEL_AVX512VNNI, "avx512vnni", AV_CPU_AVX512 | AV_CPU_VNNI, AV_IF_X86(av_gemv_s8s16_avx512vnni), 16, 8},
+    {AV_KERNEL_AVX512BW, "avx512bw", AV_CPU_AVX512, AV_IF_X86(av_gemv_s8s16_avx512bw), 16, 8},
+    {AV_KERNEL_AVX2, "avx2", AV_CPU_AVX2, AV_IF_X86(av_gemv_s8s16_avx2), 8, 8},
+    {AV_KERNEL_SSE41, "sse41", AV_CPU_SSE41, AV_IF_X86(av_gemv_s8s16_sse41), 4, 0},
+    {AV_KERNEL_SDOT, "sdot", AV_CPU_DOTPROD, AV_IF_SDOT(av_gemv_s8s16_sdot), 4, 0},
+    {AV_KERNEL_NEON, "neon", 0, AV_IF_NEON(av_gemv_s8s16_neon), 4, 0},
+    {AV_KERNEL_C, "c", 0, AV_GEMV_C, 0, 0},
 };
 
 static const av_kernel_desc *kernel_desc(int k)
@@ -162,6 +163,12 @@ int av_kernel_select(void)
         if (usable(&kernels[i], have))
             return kernels[i].id;
     return AV_KERNEL_C;
+}
+
+uint32_t av_frontend_lanes(void)
+{
+    const av_kernel_desc *d = kernel_desc(av_kernel_select());
+    return d ? d->frontend_lanes : 0u;
 }
 
 #if AV_GATES_SIMD

@@ -76,6 +76,12 @@ enum {
     AV_KERNEL_COUNT
 };
 
+/* Floats per vector of the front end's path with the kernel in use
+ * (kernels_dispatch.c's table): 8 (AVX2, frontend_x86.c: the FFT's paired
+ * stages and split pass, the log and the DCT) for the avx2, avx512bw and
+ * avx512vnni kernels, 0 (fft.c's and mfcc.c's scalar code) for the others. */
+uint32_t av_frontend_lanes(void);
+
 /* "c", "sse41", "avx2", "avx512bw", "avx512vnni", "neon", "sdot"; NULL out of range. */
 const char *av_kernel_name(int k);
 /* 1 if kernel k is built in and this CPU (and OS) runs it. */

@@ -24,9 +24,7 @@
 #include "mathf.h"
 
 /* ln 2 split into a high part with trailing zero bits (e ln2_hi is exact
- * for |e| < 2^8 in float, 2^20 in double) and the rest. */
-#define LN2_HI_F 0.693145751953125f
-#define LN2_LO_F 1.42860677e-6f
+ * for |e| < 2^20 in double) and the rest; the float split is mathf.h's. */
 #define LN2_HI_D 6.93147180369123816490e-01 /* 0x3fe62e42fee00000 */
 #define LN2_LO_D 1.90821492927058770002e-10
 #define INV_LN2_D 1.44269504088896340736
@@ -67,11 +65,10 @@ float av_logf(float x)
     f = m - 1.0f; /* exact: m in [0.5, 2] */
     s = f / (2.0f + f);
     z = s * s;
-    /* 2/3, 2/5, 2/7, 2/9: the next term would be below 2e-10 relative */
-    r = z * (0.666666687f + z * (0.400000006f + z * (0.285714298f + z * 0.222222224f)));
+    r = z * (AV_LOGF_C3 + z * (AV_LOGF_C5 + z * (AV_LOGF_C7 + z * AV_LOGF_C9)));
     h = 0.5f * f * f;
     fe = (float)e;
-    return fe * LN2_HI_F + (f - (h - (s * (h + r) + fe * LN2_LO_F)));
+    return fe * AV_LOGF_LN2_HI + (f - (h - (s * (h + r) + fe * AV_LOGF_LN2_LO)));
 }
 
 double av_log_d(double x)

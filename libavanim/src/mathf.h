@@ -22,6 +22,17 @@
  * +inf gives +inf, +-0 gives -inf, a negative number or a NaN gives a NaN. */
 float av_logf(float x);
 
+/* Its constants, which frontend_x86.c's eight-lane version shares: ln 2
+ * split into a high part with trailing zero bits (e ln2_hi is exact for
+ * |e| < 2^8) and the rest; the series' 2/3, 2/5, 2/7, 2/9 (the next term
+ * would be below 2e-10 relative). */
+#define AV_LOGF_LN2_HI 0.693145751953125f
+#define AV_LOGF_LN2_LO 1.42860677e-6f
+#define AV_LOGF_C3 0.666666687f
+#define AV_LOGF_C5 0.400000006f
+#define AV_LOGF_C7 0.285714298f
+#define AV_LOGF_C9 0.222222224f
+
 /* ln x for a positive normal finite double, relative error about 1e-16. */
 double av_log_d(double x);
 

@@ -32,6 +32,7 @@
 
 #include "avanim.h"
 #include "frontend.h"
+#include "kernels_simd.h"
 #include "mathf.h"
 #include "model.h"
 
@@ -350,15 +351,37 @@ static void log_dct(const av_mfcc *m, float *l, float *out)
     const uint32_t n_mels = m->cfg.n_mels, half = n_mels / 2, len = 4 * n_mels;
     uint32_t i, k;
 
+#if AV_SIMD_X86
+    const int simd = av_frontend_lanes() >= 8u; /* frontend_x86.c: the same bits */
+#endif
+
     for (i = 0; i < n_mels; i++)
-        l[i] = av_logf(l[i] > lfloor ? l[i] : lfloor);
+        l[i] = l[i] > lfloor ? l[i] : lfloor;
+    i = 0;
+#if AV_SIMD_X86
+    for (; simd && i + 8u <= n_mels; i += 8u)
+        if (!av_logf8_avx2(l + i, l + i)) /* not eight positive normal numbers */
+            for (k = i; k < i + 8u; k++)
+                l[k] = av_logf(l[k]);
+#endif
+    for (; i < n_mels; i++)
+        l[i] = av_logf(l[i]);
     for (i = 0; i < half; i++) {
         float a = l[i], b = l[n_mels - 1 - i];
         l[i] = a + b;
         l[n_mels - 1 - i] = a - b;
     }
 
-    for (k = 0; k < m->cfg.n_ceps; k++) {
+    k = 0;
+#if AV_SIMD_X86
+    for (; simd && k + 8u <= m->cfg.n_ceps; k += 8u) {
+        float acc[8];
+        av_dct8_avx2(l, n_mels, dct, k, acc);
+        for (i = 0; i < 8u; i++)
+            out[k + i] = acc[i] * (k + i == 0 ? m->dct_scale0 : m->dct_scale);
+    }
+#endif
+    for (; k < m->cfg.n_ceps; k++) {
         const float *folded = (k & 1) ? l + n_mels - 1 : l; /* read forwards or backwards */
         const int dir = (k & 1) ? -1 : 1;
         uint32_t j = k, step = 2 * k;

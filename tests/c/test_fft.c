@@ -1,12 +1,24 @@
 /* The real FFT power spectrum against a naive double-precision DFT, for every
- * size 16 .. AVANIM_MAX_FFT and random and structured inputs. Buffers are
- * malloc'd at their exact sizes so that ASan sees any overrun. */
+ * size 16 .. AVANIM_MAX_FFT and random and structured inputs; and every path
+ * this CPU has (frontend_x86.c's AVX2 one, taken with the avx2 and AVX-512
+ * kernels) against the scalar one, bit for bit. Buffers are malloc'd at their
+ * exact sizes so that ASan sees any overrun. */
 #include <stdlib.h>
 #include <string.h>
 
 #include "avanim.h"
 #include "ctest.h"
 #include "frontend.h"
+#include "kernels_simd.h"
+
+static int forced = -1;
+
+#if AV_KERNEL_HOOK
+int av_kernel_forced(void)
+{
+    return forced;
+}
+#endif
 
 static uint32_t rng_state = 12345u;
 
@@ -139,6 +151,60 @@ static void test_exact(void)
     CHECK(table[2 * (N / 4)] == 0.0f && table[2 * (N / 4) + 1] == -1.0f); /* W^(n/4) = -j */
 }
 
+/* Every kernel's FFT path against the scalar path (kernel c): the same bits
+ * for every size and signal, the random one many times. */
+static void test_paths(void)
+{
+    int simd_paths = 0;
+    forced = AV_KERNEL_C;
+    CHECK_EQ_INT(av_frontend_lanes(), 0);
+    for (int k = 0; k < AV_KERNEL_COUNT; k++) {
+        forced = k;
+        if (!av_kernel_available(k) || av_frontend_lanes() == 0)
+            continue;
+        simd_paths++;
+        for (uint32_t n = 16; n <= AVANIM_MAX_FFT; n *= 2) {
+            float *table = malloc(n * sizeof *table);
+            float *x = malloc(n * sizeof *x), *a = malloc(n * sizeof *a), *b = malloc(n * sizeof *b);
+            float *pa = malloc((n / 2 + 1) * sizeof *pa), *pb = malloc((n / 2 + 1) * sizeof *pb);
+            int same = 1;
+            av_rfft_init(table, n);
+            for (int kind = 0; kind < N_SIGNALS; kind++) {
+                for (int rep = 0; rep < (kind == SIGNAL_RANDOM ? 50 : 1); rep++) {
+                    make_signal(kind, n, x);
+                    memcpy(a, x, n * sizeof *x);
+                    memcpy(b, x, n * sizeof *x);
+                    forced = AV_KERNEL_C;
+                    av_rfft_power(table, n, a, pa);
+                    forced = k;
+                    av_rfft_power(table, n, b, pb);
+                    if (same && memcmp(pa, pb, (n / 2 + 1) * sizeof *pa) != 0) {
+                        fprintf(stderr, "  %s n=%u signal %d: not the scalar path's bits\n",
+                                av_kernel_name(k), (unsigned)n, kind);
+                        same = 0; /* one report per size */
+                    }
+                }
+            }
+            CHECK(same);
+            free(table);
+            free(x);
+            free(a);
+            free(b);
+            free(pa);
+            free(pb);
+        }
+        printf("  %s: the FFT path (%u floats per vector) gives the scalar path's bits\n",
+               av_kernel_name(k), (unsigned)av_frontend_lanes());
+    }
+    forced = -1;
+#if AV_SIMD_X86
+    if (__builtin_cpu_supports("avx2"))
+        CHECK(simd_paths > 0); /* an AVX2 CPU takes the vector path */
+#endif
+    if (!simd_paths)
+        printf("  no vector FFT path on this CPU: the scalar path only\n");
+}
+
 static void test_bad_sizes(void)
 {
     CHECK_EQ_INT(av_rfft_table_len(0), 0);
@@ -155,6 +221,7 @@ int main(void)
     for (n = 16; n <= AVANIM_MAX_FFT; n *= 2)
         test_size(n);
     test_exact();
+    test_paths();
     test_bad_sizes();
     return ctest_summary("test_fft");
 }

@@ -9,6 +9,9 @@
  *               the same constant on every target (x86-64 here, aarch64
  *               under qemu-user in make test-aarch64), so a fused
  *               multiply-add or any other change in the arithmetic fails it
+ *   av_logf8_avx2 (frontend_x86.c, where the CPU has AVX2): the bits of
+ *               av_logf, lane by lane, over the same sweep; 0 (nothing
+ *               written) for any eight holding a special case
  *   av_log_d, av_exp_d, av_sin_octant, av_cos_octant, av_cos_turns
  *               relative or absolute error over the ranges the front end
  *               uses and beyond, and the exact symmetries of av_cos_turns
@@ -20,6 +23,8 @@
 #include <string.h>
 
 #include "ctest.h"
+#include "frontend.h"
+#include "kernels_simd.h"
 #include "mathf.h"
 
 #define PI_L 3.14159265358979323846264338327950288L
@@ -126,6 +131,66 @@ static void test_logf_bits(void)
     CHECK(h == 0xac8d71e7u);
 }
 
+/* The eight-lane log against av_logf, bit for bit. */
+static void test_logf8(void)
+{
+#if AV_SIMD_X86
+    if (!__builtin_cpu_supports("avx2")) {
+        printf("  av_logf8_avx2: no AVX2 on this CPU, not run\n");
+        return;
+    }
+    float x[8], y[8];
+    long groups = 0, taken = 0, same = 1;
+    /* every 509th positive float: normal ones in groups of eight */
+    for (uint32_t u = 1, n = 0; u < 0x7f800000u; u += 509u) {
+        x[n++] = from_bits(u);
+        if (n < 8)
+            continue;
+        n = 0;
+        groups++;
+        const int normal = x[0] >= FLT_MIN; /* the least of the eight; all are finite */
+        const int r = av_logf8_avx2(x, y);
+        if (r != normal) {
+            same = 0;
+            continue;
+        }
+        if (!r)
+            continue;
+        taken++;
+        for (int i = 0; i < 8; i++) {
+            const float want = av_logf(x[i]);
+            same &= memcmp(&want, &y[i], sizeof want) == 0;
+        }
+    }
+    CHECK(same);
+    CHECK(taken > 100000 && taken < groups);
+    /* in place, and the ends of the normal range */
+    const float ends[8] = {FLT_MIN, FLT_MAX, 1.0f, 0.5f, 2.0f, 1.41421354f, 1.41421366f, 3.0f};
+    memcpy(x, ends, sizeof x);
+    CHECK(av_logf8_avx2(x, x) == 1);
+    for (int i = 0; i < 8; i++) {
+        const float want = av_logf(ends[i]);
+        CHECK(memcmp(&want, &x[i], sizeof want) == 0);
+    }
+    CHECK(x[2] == 0.0f); /* log 1 */
+    /* one special lane anywhere: 0 and nothing written */
+    const float specials[6] = {0.0f, -0.0f, -1.0f, 1e-40f, from_bits(0x7f800000u),
+                               from_bits(0x7fc00000u)};
+    for (int s = 0; s < 6; s++)
+        for (int lane = 0; lane < 8; lane++) {
+            for (int i = 0; i < 8; i++)
+                x[i] = 1.5f, y[i] = 7.0f;
+            x[lane] = specials[s];
+            CHECK(av_logf8_avx2(x, y) == 0);
+            CHECK(y[0] == 7.0f && y[7] == 7.0f);
+        }
+    printf("  av_logf8_avx2: %ld groups of eight with av_logf's bits, %ld left to av_logf\n",
+           taken, groups - taken);
+#else
+    printf("  av_logf8_avx2: not an x86-64 build, not run\n");
+#endif
+}
+
 static void test_double(void)
 {
     double max_log = 0, max_exp = 0, max_sin = 0, max_cos = 0;
@@ -202,6 +267,7 @@ int main(void)
 {
     test_logf();
     test_logf_bits();
+    test_logf8();
     test_double();
     test_cos_turns();
     return ctest_summary("test_mathf");

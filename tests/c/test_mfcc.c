@@ -3,6 +3,10 @@
  * in their mel channel, reset, and a memcpy'd copy. Objects are malloc'd at
  * exactly av_mfcc_size() bytes so that ASan sees any overrun.
  *
+ * Every front-end path this CPU has (frontend_x86.c's AVX2 FFT, log and DCT,
+ * taken with the avx2 and AVX-512 kernels) against the scalar one, bit for
+ * bit, on several configs (odd M, C not a multiple of 8, loud and quiet).
+ *
  * Then the public avanim_mfcc_* on models from avm_build.h: argument
  * errors, bit-identity with the animator's path (av_mfcc_push, then the
  * NORM expression of animator.c) for any chunking and any max_frames, the
@@ -15,7 +19,17 @@
 #include "avm_build.h"
 #include "ctest.h"
 #include "frontend.h"
+#include "kernels_simd.h"
 #include "model.h"
+
+static int forced = -1;
+
+#if AV_KERNEL_HOOK
+int av_kernel_forced(void)
+{
+    return forced;
+}
+#endif
 
 static const double two_pi = 6.283185307179586476925286766559;
 
@@ -437,6 +451,60 @@ static void test_copy(void)
     free(b);
 }
 
+/* The frames of config c through kernel k's front end and through the
+ * scalar one (kernel c): the same bits, over speech-like noise at three
+ * levels and stretches of silence (the log floor). */
+static void test_path(const av_mfcc_config *c, int k, const char *name)
+{
+    av_mfcc *a = new_mfcc(c), *b = new_mfcc(c);
+    float oa[AVANIM_MAX_MELS], ob[AVANIM_MAX_MELS];
+    int same = 1, frames = 0;
+    for (uint32_t t = 0; t < 40000u; t++) {
+        const uint32_t part = t / 5000u; /* loud, quiet, silent, faint, ... */
+        const float gain = part % 4u == 0 ? 3000.0f : part % 4u == 1 ? 0.5f
+                           : part % 4u == 2 ? 0.0f : 1e-6f;
+        const float x = gain * uniform();
+        forced = AV_KERNEL_C;
+        const int ra = av_mfcc_push(a, x, oa);
+        forced = k;
+        const int rb = av_mfcc_push(b, x, ob);
+        if (same && (ra != rb || (ra && memcmp(oa, ob, c->n_ceps * sizeof(float)) != 0))) {
+            fprintf(stderr, "  %s, %s: frame %d is not the scalar path's bits\n", name,
+                    av_kernel_name(k), frames);
+            same = 0;
+        }
+        frames += ra;
+    }
+    forced = -1;
+    CHECK(same);
+    CHECK(frames > 50);
+    free(a);
+    free(b);
+}
+
+static void test_paths(const av_mfcc_config *const *configs, const char *const *names, int n)
+{
+    int paths = 0;
+    for (int k = 0; k < AV_KERNEL_COUNT; k++) {
+        forced = k;
+        const int vector = av_kernel_available(k) && av_frontend_lanes() > 0;
+        forced = -1;
+        if (!vector)
+            continue;
+        paths++;
+        for (int i = 0; i < n; i++)
+            test_path(configs[i], k, names[i]);
+        printf("  %s: the front end's vector path gives the scalar path's bits (%d configs)\n",
+               av_kernel_name(k), n);
+    }
+#if AV_SIMD_X86
+    if (__builtin_cpu_supports("avx2"))
+        CHECK(paths > 0);
+#endif
+    if (!paths)
+        printf("  no vector front end on this CPU: the scalar path only\n");
+}
+
 /* After reset the object replays a stream exactly like a fresh one. */
 static void test_reset(void)
 {
@@ -781,6 +849,11 @@ int main(void)
     test_reference(&odd, "N=400, M=25 (odd)");
     test_reference(&one, "M=1");
     test_silence(&odd);
+    {
+        const av_mfcc_config *configs[] = {&c, &small, &big, &odd, &one};
+        const char *names[] = {"default", "8 kHz, C=13", "48 kHz, M=64", "M=25 (odd)", "M=1"};
+        test_paths(configs, names, 5);
+    }
     test_sines();
     test_copy();
     test_reset();
