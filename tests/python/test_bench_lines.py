@@ -251,3 +251,21 @@ def test_pieces_tool_refuses_a_broken_model(avanim_pieces, tmp_path) -> None:
     path.write_bytes(b"AVM1" + bytes(60))
     proc = subprocess.run([str(avanim_pieces), str(path)], capture_output=True, text=True)
     assert proc.returncode == 2 and "broken.avm" in proc.stderr and proc.stdout == ""
+
+
+def test_interleaved_takes_turns_and_keeps_the_least() -> None:
+    """The timers run in turn, each for its slice, and each keeps its least
+    time with what its timer gave beside it."""
+    calls = []
+    times = {"a": iter([5.0, 3.0, 4.0]), "b": iter([2.0, 2.5, 1.0])}
+
+    def timer(name):
+        def run(sec):
+            calls.append((name, sec))
+            us = next(times[name])
+            return us, f"{name}{us}"
+        return run
+
+    best = bench.interleaved({"a": timer("a"), "b": timer("b")}, 1.5, rounds=3)
+    assert calls == [("a", 0.5), ("b", 0.5)] * 3
+    assert best == {"a": (3.0, "a3.0"), "b": (1.0, "b1.0")}

@@ -17,12 +17,16 @@ host would:
   ``INT8_SANE`` is the peer (``variant=``);
 
 then runs the C core over speech with both schedules (``build/avanim_run
---bench``, CPU time, one thread), and prints
+--bench``, CPU time, one thread). The two peers and the two schedules are
+timed in turn, in ``--rounds`` slices each, and each keeps its least time
+(:func:`interleaved`: this shared machine's speed changes by up to 2x from
+one minute to the next, so the peers and the core are timed under the same
+conditions). It prints
 
     bench peak cpu=... kernel=... insn=... lanes=... per_cycle=... clock_ghz=... peak_gmacs=...
+    bench int8-check model=M peer=onnxruntime-int8 ... relative=... core_relative=...
     bench model=M schedule=onnxruntime us_per_frame=...
     bench model=M schedule=onnxruntime-int8 us_per_frame=... variant=...
-    bench int8-check model=M peer=onnxruntime-int8 ... relative=... core_relative=...
     bench model=M schedule=exact us_per_frame=... ratio=... peer=... kernel=... rtf=...
           state_bytes=... model_bytes=... macs_per_frame=... matrix_macs=... gmacs=... peak_share=...
     bench model=M schedule=streaming ...
@@ -510,18 +514,25 @@ def pick_int8(trial: dict[str, float], relative: dict[str, float],
     return min(sane, key=lambda v: trial[v])
 
 
+@dataclass
+class Peers:
+    """The two peers' sessions on one real-speech window, and what the int8
+    choice printed (its line is printed once it is timed)."""
+
+    x: np.ndarray
+    sessions: dict[str, Any]
+    int8_note: str
+
+
 def time_peers(name: str, model: AvmModel, onnx_path: Path, signal: np.ndarray,
-               seconds: float, tmp: Path) -> dict[str, float]:
-    """Both peers on one real-speech window; prints their lines and the int8
-    check. The int8 peer is the fastest sane one of :func:`int8_variants`
-    (each timed for a third of ``seconds``, the chosen one then for
-    ``seconds``; sane: :func:`pick_int8`)."""
+               seconds: float, tmp: Path) -> Peers:
+    """Both peers on one real-speech window; prints the int8 check. The int8
+    peer is the fastest sane one of :func:`int8_variants` (each timed for a
+    third of ``seconds``; sane: :func:`pick_int8`); both peers are then timed
+    beside the core (:func:`interleaved`)."""
     windows = speech_windows(model, signal)
     x = windows[len(windows) // 2]
     float_sess = _session(onnx_path)
-    peers = {PEER_FLOAT: time_session(float_sess, x, seconds)}
-    print(f"bench model={name} schedule={PEER_FLOAT} us_per_frame={peers[PEER_FLOAT]:.1f}",
-          flush=True)
     step = max(1, len(windows) // CALIB_WINDOWS)
     variants = int8_variants(onnx_path, windows[::step][:CALIB_WINDOWS], tmp)
     sessions = {v: _session(p) for v, p in variants.items()}
@@ -531,13 +542,31 @@ def time_peers(name: str, model: AvmModel, onnx_path: Path, signal: np.ndarray,
     relative = {v: _rel(o[0].reshape(ref[0].shape), ref[0])[1] for v, o in outs.items()}
     trial = {v: time_session(s, x, seconds / 3) for v, s in sessions.items()}
     best = pick_int8(trial, relative)
-    peers[PEER_INT8] = time_session(sessions[best], x, seconds)
     others = " ".join(f"{v}={trial[v]:.1f}/{relative[v]:.4f}" for v in trial)
-    print(f"bench model={name} schedule={PEER_INT8} us_per_frame={peers[PEER_INT8]:.1f} "
-          f"variant={best} trial_us/relative {others}", flush=True)
     print(int8_check_line(name, best, ref, outs[best], core_window_outputs(model, check)),
           flush=True)
-    return peers
+    return Peers(x, {PEER_FLOAT: float_sess, PEER_INT8: sessions[best]},
+                 f"variant={best} trial_us/relative {others}")
+
+
+ROUNDS = 5  # each measurement in this many slices, taken in turn with the others
+
+
+def interleaved(timers: dict[str, Any], seconds: float, rounds: int = ROUNDS
+                ) -> dict[str, tuple[float, Any]]:
+    """Each timer (seconds -> (us per frame, anything)) for ``seconds /
+    rounds`` at a time, all of them in turn, ``rounds`` times; the least us
+    of each, with what its timer gave beside it. This machine's speed can
+    change by 2x from one minute to the next (a shared host): slices taken
+    in turn put the peers and the core under the same conditions, and the
+    least is the least disturbed."""
+    best: dict[str, tuple[float, Any]] = {}
+    for _ in range(rounds):
+        for name, timer in timers.items():
+            us, extra = timer(seconds / rounds)
+            if name not in best or us < best[name][0]:
+                best[name] = (us, extra)
+    return best
 
 
 # ------------------------------------------------------------------ the core
@@ -601,12 +630,13 @@ def shipped_models() -> list[Path]:
 
 
 def bench_one(name: str, avm: Path, onnx_path: Path, pcm: Path, signal: np.ndarray,
-              seconds: float, pk: Peak, tmp: Path, all_kernels: bool = False) -> None:
+              seconds: float, pk: Peak, tmp: Path, all_kernels: bool = False,
+              rounds: int = ROUNDS) -> None:
     """One model: both peers, then the C core's two schedules (with the kernel
     it picks, and with every kernel if asked)."""
     info = model_info(avm)
     model = read_avm(avm.read_bytes())
-    peers = time_peers(name, model, onnx_path, signal, seconds, tmp)
+    pp = time_peers(name, model, onnx_path, signal, seconds, tmp)
     counts = {s: macs_per_frame(model, s) for s in ("exact", "streaming")}
     for s, c in counts.items():
         core = info.get("macs_per_frame_" + s)
@@ -618,9 +648,26 @@ def bench_one(name: str, avm: Path, onnx_path: Path, pcm: Path, signal: np.ndarr
         kernels += kernels_available()
     pieces = parse_pieces(subprocess.run([str(PIECES), str(avm), "--seconds", f"{seconds / 6:g}"],
                                          check=True, capture_output=True, text=True).stdout)
+    def peer_timer(sess: Any) -> Any:
+        return lambda sec: (time_session(sess, pp.x, sec), None)
+
+    def core_timer(schedule: str) -> Any:
+        def timer(sec: float) -> tuple[float, dict[str, float | str]]:
+            r = run_c(avm, pcm, schedule, sec)
+            return float(r["us_per_frame"]), r
+        return timer
+
+    timers = {p: peer_timer(sess) for p, sess in pp.sessions.items()}
+    timers.update({s: core_timer(s) for s in ("exact", "streaming")})
+    best = interleaved(timers, seconds, rounds)
+    peers = {p: best[p][0] for p in pp.sessions}
+    print(f"bench model={name} schedule={PEER_FLOAT} us_per_frame={peers[PEER_FLOAT]:.1f}",
+          flush=True)
+    print(f"bench model={name} schedule={PEER_INT8} us_per_frame={peers[PEER_INT8]:.1f} "
+          f"{pp.int8_note}", flush=True)
     for kernel in kernels:
         for schedule in ("exact", "streaming"):
-            r = run_c(avm, pcm, schedule, seconds, kernel)
+            r = best[schedule][1] if kernel is None else run_c(avm, pcm, schedule, seconds, kernel)
             print(frame_line(name, schedule, float(r["us_per_frame"]), peers, str(r["kernel"]),
                              kernel is not None, float(r["rtf"]), int(r["state_bytes"]),
                              avm.stat().st_size, info.get("macs_per_frame_" + schedule, "?"),
@@ -633,7 +680,9 @@ def bench_one(name: str, avm: Path, onnx_path: Path, pcm: Path, signal: np.ndarr
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seconds", type=float, default=1.5, help="CPU seconds per measurement")
+    ap.add_argument("--seconds", type=float, default=2.0, help="CPU seconds per measurement")
+    ap.add_argument("--rounds", type=int, default=ROUNDS,
+                    help="slices per measurement, taken in turn with the others (the least kept)")
     ap.add_argument("--sizes", nargs="*", default=["h256"],
                     help=f"random int8 models to add (of {', '.join(SIZES)}; default h256, the "
                          "paper's size: the shipped models are the others)")
@@ -646,6 +695,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.seconds <= 0:
         ap.error("--seconds must be > 0")
+    if args.rounds < 1:
+        ap.error("--rounds must be >= 1")
     if not RUN.exists():
         print(f"bench: {RUN} missing: run `make` first", file=sys.stderr)
         return 2
@@ -665,7 +716,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.models is not None and avm.stem not in args.models:
                 continue
             bench_one(avm.stem, avm, avm.with_suffix(".onnx"), pcm, signal, args.seconds, pk,
-                      tmp, args.all_kernels)
+                      tmp, args.all_kernels, args.rounds)
         for name in args.sizes:
             h1, h2, dense = SIZES[name]
             int8_model = random_model(h1, h2, dense, n_aam=N_AAM, seed=1, int8=True)
@@ -686,7 +737,7 @@ def main(argv: list[str] | None = None) -> int:
             # (the float random model of the same seed differs by its rounding)
             export_onnx(read_avm(blob), onnx_path)
             bench_one(name, avm, onnx_path, pcm, signal, args.seconds, pk, tmp,
-                      args.all_kernels)
+                      args.all_kernels, args.rounds)
 
             exact = run_frames(avm, pcm, "exact", N_AAM)
             stream = run_frames(avm, pcm, "streaming", N_AAM)
