@@ -646,8 +646,6 @@ def bench_one(name: str, avm: Path, onnx_path: Path, pcm: Path, signal: np.ndarr
     kernels: list[str | None] = [None]
     if all_kernels:
         kernels += kernels_available()
-    pieces = parse_pieces(subprocess.run([str(PIECES), str(avm), "--seconds", f"{seconds / 6:g}"],
-                                         check=True, capture_output=True, text=True).stdout)
     def peer_timer(sess: Any) -> Any:
         return lambda sec: (time_session(sess, pp.x, sec), None)
 
@@ -657,9 +655,18 @@ def bench_one(name: str, avm: Path, onnx_path: Path, pcm: Path, signal: np.ndarr
             return float(r["us_per_frame"]), r
         return timer
 
+    def pieces_timer(sec: float) -> tuple[float, dict[tuple[str, str], float]]:
+        # the ~17 pieces share the slice; the round whose pieces add up least is kept
+        out = subprocess.run([str(PIECES), str(avm), "--seconds", f"{sec / 17:g}"],
+                             check=True, capture_output=True, text=True).stdout
+        us = parse_pieces(out)
+        return sum(us.values()), us
+
     timers = {p: peer_timer(sess) for p, sess in pp.sessions.items()}
     timers.update({s: core_timer(s) for s in ("exact", "streaming")})
+    timers["pieces"] = pieces_timer
     best = interleaved(timers, seconds, rounds)
+    pieces = best["pieces"][1]
     peers = {p: best[p][0] for p in pp.sessions}
     print(f"bench model={name} schedule={PEER_FLOAT} us_per_frame={peers[PEER_FLOAT]:.1f}",
           flush=True)
