@@ -355,17 +355,18 @@ static void log_dct(const av_mfcc *m, float *l, float *out)
     const int simd = av_frontend_lanes() >= 8u; /* frontend_x86.c: the same bits */
 #endif
 
-    for (i = 0; i < n_mels; i++)
-        l[i] = l[i] > lfloor ? l[i] : lfloor;
     i = 0;
 #if AV_SIMD_X86
-    for (; simd && i + 8u <= n_mels; i += 8u)
+    for (; simd && i + 8u <= n_mels; i += 8u) {
+        for (k = i; k < i + 8u; k++)
+            l[k] = l[k] > lfloor ? l[k] : lfloor;
         if (!av_logf8_avx2(l + i, l + i)) /* not eight positive normal numbers */
             for (k = i; k < i + 8u; k++)
                 l[k] = av_logf(l[k]);
+    }
 #endif
     for (; i < n_mels; i++)
-        l[i] = av_logf(l[i]);
+        l[i] = av_logf(l[i] > lfloor ? l[i] : lfloor);
     for (i = 0; i < half; i++) {
         float a = l[i], b = l[n_mels - 1 - i];
         l[i] = a + b;
