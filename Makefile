@@ -49,13 +49,13 @@ $(BUILD)/libavanim.a: $(REL_OBJ)
 $(BUILD)/libavanim_san.a: $(SAN_OBJ)
 	ar rcs $@ $^
 
-$(BUILD)/%: libavanim/tools/%.c $(BUILD)/libavanim.a
+$(BUILD)/%: libavanim/tools/%.c $(BUILD)/libavanim.a $(wildcard libavanim/tools/*.h)
 	$(CC) $(CFLAGS_REL) $< $(BUILD)/libavanim.a -lm -o $@
 
 $(BUILD)/san/%: tests/c/%.c $(BUILD)/libavanim_san.a $(wildcard tests/c/*.h)
 	$(CC) $(CFLAGS_SAN) -Itests/c $< $(BUILD)/libavanim_san.a -lm -o $@
 
-$(BUILD)/san/tools/%: libavanim/tools/%.c $(BUILD)/libavanim_san.a
+$(BUILD)/san/tools/%: libavanim/tools/%.c $(BUILD)/libavanim_san.a $(wildcard libavanim/tools/*.h)
 	@mkdir -p $(@D)
 	$(CC) $(CFLAGS_SAN) $< $(BUILD)/libavanim_san.a -lm -o $@
 

@@ -11,18 +11,8 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "kernel_env.h"
 #include "kernels_simd.h"
-
-#if AV_KERNEL_HOOK
-int av_kernel_forced(void)
-{
-    const char *v = getenv("AVANIM_KERNEL");
-    for (int i = 0; v && i < AV_KERNEL_COUNT; i++)
-        if (strcmp(v, av_kernel_name(i)) == 0)
-            return i;
-    return -1;
-}
-#endif
 
 int main(void)
 {

@@ -29,19 +29,9 @@
 
 #include "avanim.h"
 #include "frontend.h"
+#include "kernel_env.h"
 #include "kernels_simd.h"
 #include "model.h"
-
-#if AV_KERNEL_HOOK
-int av_kernel_forced(void)
-{
-    const char *v = getenv("AVANIM_KERNEL");
-    for (int i = 0; v && i < AV_KERNEL_COUNT; i++)
-        if (strcmp(v, av_kernel_name(i)) == 0)
-            return i;
-    return -1;
-}
-#endif
 
 static void die(const char *what)
 {

@@ -24,22 +24,8 @@
 #include <time.h>
 
 #include "avanim.h"
+#include "kernel_env.h"
 #include "kernels_simd.h"
-
-#if AV_KERNEL_HOOK
-int av_kernel_forced(void)
-{
-    static int k = -2; /* this tool's own state, read once */
-    if (k == -2) {
-        const char *v = getenv("AVANIM_KERNEL");
-        k = -1;
-        for (int i = 0; v && i < AV_KERNEL_COUNT; i++)
-            if (strcmp(v, av_kernel_name(i)) == 0)
-                k = i;
-    }
-    return k;
-}
-#endif
 
 static void die(const char *what, int err)
 {
