@@ -125,13 +125,16 @@ AV_T_AVX512VNNI AV_INL __m512i macc_vnni(__m512i acc, __m512i a, __m512i b)
     return _mm512_dpwssd_epi32(acc, a, b);
 }
 
-/* Below this many columns a row is at most three 512-bit steps, and the
- * reduction of four 512-bit accumulators costs more than the wider steps
- * save: the AVX-512 paths hand such products to the AVX2 kernel (measured on
- * a Xeon with AVX-512BW at 44 and 64 columns; libavanim/README.md). */
-#define AV_AVX512_MIN_COLS 128u
+/* Below MIN_COLS columns an AVX-512 path hands the product to the AVX2
+ * kernel, where the reduction of four 512-bit accumulators costs more than
+ * the wider steps save (libavanim/README.md): avx512bw below 128 (measured
+ * on a Xeon with AVX-512BW at 44 and 64 columns), avx512vnni below 64
+ * (measured on a Zen 4: at 64 columns, two 512-bit steps a row, it is 6 %
+ * faster than the AVX2 kernel, at 44 columns no faster). */
+#define AV_AVX512BW_MIN_COLS 128u
+#define AV_AVX512VNNI_MIN_COLS 64u
 
-#define AV_GEMV_AVX512(NAME, TARGET, MACC)                                                    \
+#define AV_GEMV_AVX512(NAME, TARGET, MACC, MIN_COLS)                                                    \
     TARGET AV_INL __m512i NAME##_w32(const int8_t *p)                                        \
     {                                                                                         \
         return _mm512_cvtepi8_epi16(_mm256_loadu_si256((const __m256i *)(const void *)p));    \
@@ -158,7 +161,7 @@ AV_T_AVX512VNNI AV_INL __m512i macc_vnni(__m512i acc, __m512i a, __m512i b)
                                      uint32_t stride, const int16_t *x, int32_t *y,          \
                                      int accumulate)                                          \
     {                                                                                         \
-        if (cols < AV_AVX512_MIN_COLS) { /* short rows: the 256-bit kernel does better */    \
+        if (cols < (MIN_COLS)) { /* short rows: the 256-bit kernel does better */            \
             av_gemv_s8s16_avx2(w, rows, cols, stride, x, y, accumulate);                      \
             return;                                                                           \
         }                                                                                     \
@@ -197,8 +200,8 @@ AV_T_AVX512VNNI AV_INL __m512i macc_vnni(__m512i acc, __m512i a, __m512i b)
         }                                                                                     \
     }
 
-AV_GEMV_AVX512(avx512bw, AV_T_AVX512BW, macc_bw)
-AV_GEMV_AVX512(avx512vnni, AV_T_AVX512VNNI, macc_vnni)
+AV_GEMV_AVX512(avx512bw, AV_T_AVX512BW, macc_bw, AV_AVX512BW_MIN_COLS)
+AV_GEMV_AVX512(avx512vnni, AV_T_AVX512VNNI, macc_vnni, AV_AVX512VNNI_MIN_COLS)
 
 #else
 /* ISO C forbids an empty translation unit. */
