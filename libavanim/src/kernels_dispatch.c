@@ -102,8 +102,9 @@ static unsigned cpu_features(void)
 /* Every kernel, best first (av_kernel_select takes the first available).
  * The AVX-512 paths hand short rows (under 128 columns for avx512bw, 64 for
  * avx512vnni) to the AVX2 kernel (kernels_x86.c), so they are never worse
- * than AVX2 and win on the longer rows (libavanim/README.md). gate_lanes: the widest vector of units the
- * gate arithmetic takes with this kernel (gates.h), 0 = nnet.c's scalar loop. */
+ * than AVX2 and win on the longer rows (libavanim/README.md). gate_lanes:
+ * the widest vector of units the gate arithmetic takes with this kernel
+ * (gates.h), 0 = nnet.c's scalar loop. */
 typedef struct {
     int id;                 /* AV_KERNEL_* */
     const char *name;       /* for AVANIM_KERNEL=name and the tools */

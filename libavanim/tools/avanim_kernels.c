@@ -11,7 +11,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "kernel_env.h"
+#include "tool_common.h"
 #include "kernels_simd.h"
 
 int main(void)

@@ -29,7 +29,7 @@
 
 #include "avanim.h"
 #include "frontend.h"
-#include "kernel_env.h"
+#include "tool_common.h"
 #include "kernels_simd.h"
 #include "model.h"
 
@@ -50,42 +50,22 @@ static void free_blocks(void)
         free(blocks[--n_blocks]);
 }
 
-static void *xcalloc(size_t n)
+/* p among the blocks freed at exit. */
+static void *own(void *p)
 {
-    if (n_blocks == MAX_BLOCKS)
-        die("too many blocks");
-    void *p = calloc(1, n + AVANIM_ALIGN);
     if (!p)
         die("out of memory");
+    if (n_blocks == MAX_BLOCKS) {
+        free(p);
+        die("too many blocks");
+    }
     blocks[n_blocks++] = p;
     return p;
 }
 
-/* The file's bytes at an AVANIM_ALIGN boundary of an xcalloc block. */
-static const void *read_file(const char *path, size_t *size)
+static void *xcalloc(size_t n)
 {
-    FILE *f = fopen(path, "rb");
-    if (!f)
-        die("cannot open the model");
-    if (fseek(f, 0, SEEK_END) != 0) {
-        fclose(f);
-        die("cannot seek the model");
-    }
-    long n = ftell(f);
-    if (n <= 0) {
-        fclose(f);
-        die("empty or unreadable model");
-    }
-    rewind(f);
-    unsigned char *p = (unsigned char *)xcalloc((size_t)n);
-    p += (AVANIM_ALIGN - (uintptr_t)p % AVANIM_ALIGN) % AVANIM_ALIGN;
-    if (fread(p, 1, (size_t)n, f) != (size_t)n) {
-        fclose(f);
-        die("short read");
-    }
-    fclose(f);
-    *size = (size_t)n;
-    return p;
+    return own(calloc(1, n + AVANIM_ALIGN));
 }
 
 /* ------------------------------------------------------------ timing */
@@ -252,7 +232,9 @@ int main(int argc, char **argv)
         die("usage: avanim_pieces MODEL.avm [--seconds S]");
 
     size_t size = 0;
-    const void *blob = read_file(path, &size);
+    void *raw = NULL;
+    const void *blob = tool_read_file("avanim_pieces", path, "the model", &size, &raw);
+    own(raw);
     avanim_model *m = (avanim_model *)xcalloc(avanim_model_get_size());
     int err = avanim_model_init(m, avanim_model_get_size(), blob, size);
     if (err < 0) {

@@ -24,7 +24,7 @@
 #include <time.h>
 
 #include "avanim.h"
-#include "kernel_env.h"
+#include "tool_common.h"
 #include "kernels_simd.h"
 
 static void die(const char *what, int err)
@@ -34,30 +34,6 @@ static void die(const char *what, int err)
     else
         fprintf(stderr, "avanim_run: %s\n", what);
     exit(2);
-}
-
-/* Read a whole file into 16-byte aligned memory (the core needs alignment). */
-static unsigned char *read_file(const char *path, size_t *size, void **raw)
-{
-    FILE *f = fopen(path, "rb");
-    if (!f)
-        die(path, 0);
-    if (fseek(f, 0, SEEK_END) != 0)
-        die("cannot seek", 0);
-    long n = ftell(f);
-    if (n < 0)
-        die("cannot tell size", 0);
-    rewind(f);
-    *raw = malloc((size_t)n + AVANIM_ALIGN);
-    if (!*raw)
-        die("out of memory", 0);
-    unsigned char *p = (unsigned char *)*raw;
-    p += (AVANIM_ALIGN - (uintptr_t)p % AVANIM_ALIGN) % AVANIM_ALIGN;
-    if (n && fread(p, 1, (size_t)n, f) != (size_t)n)
-        die("short read", 0);
-    fclose(f);
-    *size = (size_t)n;
-    return p;
 }
 
 static void print_info(const avanim_model *model)
@@ -158,7 +134,7 @@ int main(int argc, char **argv)
     }
     void *model_raw, *pcm_raw = NULL;
     size_t model_size, pcm_size = 0;
-    unsigned char *blob = read_file(argv[1], &model_size, &model_raw);
+    unsigned char *blob = tool_read_file("avanim_run", argv[1], "the model", &model_size, &model_raw);
     void *model_mem = calloc(1, avanim_model_get_size() + AVANIM_ALIGN);
     avanim_model *model = (avanim_model *)(void *)((unsigned char *)model_mem +
         (AVANIM_ALIGN - (uintptr_t)model_mem % AVANIM_ALIGN) % AVANIM_ALIGN);
@@ -199,7 +175,7 @@ int main(int argc, char **argv)
             die(argv[i], 0);
     }
 
-    unsigned char *pcm = read_file(argv[2], &pcm_size, &pcm_raw);
+    unsigned char *pcm = tool_read_file("avanim_run", argv[2], "the input", &pcm_size, &pcm_raw);
     size_t n = pcm_size / (s16 ? 2u : 4u);
     if (chunk == 0)
         chunk = n ? n : 1;
